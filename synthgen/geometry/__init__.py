@@ -1,0 +1,22 @@
+"""Geometry shared by every stage: conics, projections, rotated boxes, IoU, NMS and the angle convention.
+
+This package imports nothing else of the project; labels, the detector's loss and NMS, evaluation and
+grasping all call it, so a convention is written once, here.
+
+Conventions
+-----------
+* Units: metres and radians inside the code; pixels for image quantities; degrees only in rboxes and
+  at file-format edges (COCO/DOTA/YOLO-OBB files, CLI flags).
+* Frames: a transform ``T_a_b`` (4x4) maps points in frame b to frame a: ``p_a = T_a_b @ p_b``.
+  Camera frame is OpenCV's: +x right, +y down, +z forward (optical axis). The mesh/object frame has
+  +z up along the primitive's axis, origin at the centre of the base. World: +z up, table at z = 0.
+* Pixels: OpenCV's convention, the centre of the top-left pixel is (0, 0); ``u`` grows right (+x),
+  ``v`` grows down (+y). Intrinsics ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` map camera points
+  to these pixel coordinates. (OpenGL rasterises pixel centres at +0.5: the renderer compensates.)
+* Rotated box ``rbox = [cx, cy, w, h, angle]``: centre and size in pixels, ``w >= h``, ``angle`` in
+  degrees in [-90, 90), measured from the +x image axis toward +y (clockwise on screen) -- the sense
+  in which ``cv2.ellipse`` and ``cv2.boxPoints`` draw. An ellipse's rbox holds its full axis lengths
+  (the ellipse is inscribed in its rbox); ``angle`` is the direction of the major axis.
+* Angle symmetry: a rectangle's angle has period 180 deg, a square's 90 deg, a circle's any.
+* Conic: a symmetric 3x3 ``C`` with ``x^T C x = 0`` for homogeneous pixel points ``x = (u, v, 1)``.
+"""
