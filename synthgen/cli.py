@@ -35,6 +35,17 @@ def _register() -> None:
     from synthgen.meshes.cli import meshes
 
     main.add_command(meshes)
+    from synthgen.dataset.cli import COMMANDS as dataset_commands
+
+    for command in dataset_commands:
+        main.add_command(command)
+    from detector.cli import detect, eval_, train
+
+    for command in (train, eval_, detect):
+        main.add_command(command)
+    from grasp.cli import grasp
+
+    main.add_command(grasp)
 
 
 _register()

@@ -20,3 +20,80 @@ Conventions
 * Angle symmetry: a rectangle's angle has period 180 deg, a square's 90 deg, a circle's any.
 * Conic: a symmetric 3x3 ``C`` with ``x^T C x = 0`` for homogeneous pixel points ``x = (u, v, 1)``.
 """
+
+from synthgen.geometry.affine import (
+    affine_flip_lr,
+    affine_flip_ud,
+    affine_rot90,
+    affine_similarity,
+    as_homogeneous,
+)
+from synthgen.geometry.angles import angle_diff_deg, angle_period
+from synthgen.geometry.ellipse import (
+    conic_to_ellipse,
+    ellipse_to_conic,
+    ellipse_to_polygon,
+    normalize_conic,
+    transform_conic,
+)
+from synthgen.geometry.iou import ellipse_iou, polygon_iou, rbox_iou
+from synthgen.geometry.projection import (
+    circle_frame,
+    plane_homography,
+    project_circle,
+    project_points,
+    project_sphere,
+)
+from synthgen.geometry.rbox import (
+    normalize_rbox,
+    polygon_area,
+    polygon_to_rbox,
+    rbox_axes,
+    rbox_to_polygon,
+    transform_rbox,
+    wrap_angle_deg,
+)
+
+# The torch half (vectorised IoU and NMS) loads on first use, so numpy-only callers such as the
+# render workers do not pay for importing torch.
+_TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "rotated_nms")
+
+
+def __getattr__(name):
+    if name in _TORCH_NAMES:
+        from synthgen.geometry import iou_torch
+
+        return getattr(iou_torch, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = [
+    "affine_flip_lr",
+    "affine_flip_ud",
+    "affine_rot90",
+    "affine_similarity",
+    "angle_diff_deg",
+    "angle_period",
+    "as_homogeneous",
+    "circle_frame",
+    "conic_to_ellipse",
+    "ellipse_iou",
+    "ellipse_to_conic",
+    "ellipse_to_polygon",
+    "normalize_conic",
+    "normalize_rbox",
+    "plane_homography",
+    "polygon_area",
+    "polygon_iou",
+    "polygon_to_rbox",
+    "project_circle",
+    "project_points",
+    "project_sphere",
+    "rbox_axes",
+    "rbox_iou",
+    "rbox_to_polygon",
+    "transform_conic",
+    "transform_rbox",
+    "wrap_angle_deg",
+    *_TORCH_NAMES,
+]

@@ -1,0 +1,68 @@
+"""``synthgen train``, ``synthgen eval`` and ``synthgen detect``: thin click layers over
+:func:`detector.train.train`, :func:`detector.evaluate.evaluate` and :func:`detector.detect.detect`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("train")
+@click.option("--data", required=True, type=click.Path(path_type=Path), help="Dataset folder (COCO-rotated).")
+@click.option("--preset", type=click.Choice(["cpu", "paper"]), default="cpu", show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), default=Path("runs/train"), show_default=True)
+@click.option("--epochs", type=int, default=30, show_default=True)
+@click.option("--batch", type=int, default=8, show_default=True)
+@click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (416).")
+@click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
+@click.option("--lr", type=float, default=1e-3, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
+@click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=0, show_default=True, help="Data-loading processes.")
+@click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
+def train(data, preset, out, epochs, batch, img, device, lr, angle_loss, seed, workers, no_augment, resume):
+    """Train the rotated ellipse/rectangle detector on DATA's train split."""
+    from detector.train import train as train_fn
+
+    summary = train_fn(data, preset=preset, out=out, epochs=epochs, batch=batch, img=img, device=device,
+                       resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
+                       augment=not no_augment)
+    val = summary.get("val_mAP@0.5")
+    click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
+               + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")
+
+
+@click.command("eval")
+@click.option("--weights", "weights", required=True, multiple=True,
+              help="Checkpoint (.pt) or 'classical'; repeat to compare detectors side by side.")
+@click.option("--data", required=True, type=click.Path(path_type=Path))
+@click.option("--split", default="test", show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), default=Path("runs/eval"), show_default=True,
+              help="eval.json and pr.png go here (with several --weights: into OUT/<name>/).")
+@click.option("--device", default="auto", show_default=True)
+def eval_(weights, data, split, out, device):
+    """mAP@0.5, mAP@0.5:0.95, per-class AP, centre/angle errors and FPS on DATA's split."""
+    from detector.evaluate import evaluate, format_table
+
+    results = {}
+    for w in weights:
+        name = "classical" if w == "classical" else Path(w).stem
+        label = name if name not in results else f"{name}{len(results)}"
+        results[label] = evaluate(w, data, split, out if len(weights) == 1 else out / label, device)
+    click.echo(format_table(results))
+
+
+@click.command("detect")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("--weights", required=True, help="Checkpoint (.pt) or 'classical'.")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("runs/detect"), show_default=True)
+@click.option("--conf", type=float, default=0.25, show_default=True)
+@click.option("--device", default="auto", show_default=True)
+def detect(source, weights, out, conf, device):
+    """Draw detections on an image or a folder of images (pink ellipses, yellow rectangles)."""
+    from detector.detect import detect as detect_fn
+
+    written = detect_fn(source, weights, out, conf, device)
+    click.echo(f"{len(written)} image(s) drawn into {out}/")

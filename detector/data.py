@@ -1,0 +1,193 @@
+"""COCO-rotated datasets (the files of INTERFACES §4): reading, letterboxing, label-exact augmentation.
+
+Every geometric change of an image is one pixel-space similarity ``A`` (2x3) applied to the image
+with ``cv2.warpAffine`` and to its labels with :func:`synthgen.geometry.transform_rbox`, so the two can
+never disagree: the letterbox (scale the longer side to ``size``, centre, pad grey), then for training
+a random scale with a translation that keeps every label inside the canvas (labels are never cut),
+left-right and up-down flips and quarter turns. HSV jitter changes colours only. Images stay in
+OpenCV's BGR order throughout: the network is trained on what ``cv2.imread`` gives.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from detector.model import CLASS_NAMES
+from synthgen.errors import UserError
+from synthgen.geometry import (affine_flip_lr, affine_flip_ud, affine_rot90, affine_similarity, as_homogeneous,
+                               rbox_to_polygon, transform_rbox)
+
+PAD_VALUE = 114  # grey of the letterbox border and of everything augmentation uncovers
+
+
+@dataclass(frozen=True)
+class ImageRecord:
+    """One image of a split and its labels ``(N, 6)``: ``[class, cx, cy, w, h, angle_deg]`` in image px."""
+
+    path: Path
+    width: int
+    height: int
+    labels: np.ndarray
+    image_id: int
+
+
+def load_split(data_dir: str | Path, split: str) -> list[ImageRecord]:
+    """Read ``DATA/annotations/instances_{split}.json`` and its images' paths (images are read lazily)."""
+    data_dir = Path(data_dir)
+    ann_path = data_dir / "annotations" / f"instances_{split}.json"
+    if not ann_path.is_file():
+        raise UserError(f"no {ann_path}: --data must be a dataset folder written by `synthgen render` "
+                        f"with a {split!r} split")
+    try:
+        coco = json.loads(ann_path.read_text())
+        names = {c["id"]: c["name"] for c in coco["categories"]}
+        unknown = sorted(set(names.values()) - set(CLASS_NAMES))
+        if unknown:
+            raise UserError(f"{ann_path}: unknown categories {unknown}; the detector knows {list(CLASS_NAMES)}")
+        per_image: dict[int, list] = {im["id"]: [] for im in coco["images"]}
+        for ann in coco["annotations"]:
+            per_image[ann["image_id"]].append([CLASS_NAMES.index(names[ann["category_id"]]), *ann["rbox"]])
+        records = []
+        for im in coco["images"]:
+            labels = np.array(per_image[im["id"]], dtype=np.float64).reshape(-1, 6)
+            records.append(ImageRecord(data_dir / "images" / split / im["file_name"], int(im["width"]),
+                                       int(im["height"]), labels, int(im["id"])))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"{ann_path} is not a COCO-rotated annotation file ({exc!r}); re-render the dataset") from exc
+    return records
+
+
+def read_image(path: Path) -> np.ndarray:
+    """BGR uint8 image, or a UserError naming the file."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise UserError(f"cannot read image {path}: missing or corrupt; re-render or remove it from the split")
+    return image
+
+
+def letterbox_matrix(width: int, height: int, size: int) -> np.ndarray:
+    """The similarity (2x3) that scales an image's longer side to ``size`` and centres it on a square canvas."""
+    scale = size / max(width, height)
+    centre_in, centre_out = np.array([width - 1, height - 1]) / 2, np.full(2, (size - 1) / 2)
+    return affine_similarity(scale, 0.0, centre_out - scale * centre_in)
+
+
+def warp(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
+    """The image mapped by ``A`` onto a ``size`` x ``size`` canvas, uncovered pixels grey."""
+    return cv2.warpAffine(image, np.asarray(A, dtype=np.float64)[:2], (size, size), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 3)
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Ranges of the random training transforms."""
+
+    scale: tuple[float, float] = (0.75, 1.25)
+    translate: float = 0.25  # at most this fraction of the canvas, and never pushing a label out
+    flips: bool = True
+    turns: bool = True
+    hue: float = 0.015  # fraction of the hue circle
+    saturation: float = 0.5  # multiplicative: 1 +- this
+    value: float = 0.3
+
+
+def augment_matrix(rng: np.random.Generator, size: int, rboxes: np.ndarray, aug: Augmentation) -> np.ndarray:
+    """A random similarity (3x3) on the canvas that keeps all of ``rboxes`` (canvas px) inside it."""
+    centre = (size - 1) / 2
+    scale = rng.uniform(*aug.scale)
+    lo, hi = np.full(2, -aug.translate * size), np.full(2, aug.translate * size)
+    if len(rboxes):
+        corners = rbox_to_polygon(rboxes).reshape(-1, 2)
+        c_min, c_max = corners.min(axis=0), corners.max(axis=0)
+        scale = min(scale, *((size - 1) / np.maximum(c_max - c_min, 1e-9)))
+        # after scaling about the centre, the translation range that keeps every corner in [0, size - 1]
+        feasible_lo = -(centre + scale * (c_min - centre))
+        feasible_hi = (size - 1) - (centre + scale * (c_max - centre))
+        lo, hi = np.maximum(lo, feasible_lo), np.minimum(hi, feasible_hi)
+        empty = lo > hi
+        lo[empty] = hi[empty] = np.clip(0.0, feasible_lo, feasible_hi)[empty]
+    t = rng.uniform(lo, hi)
+    M = as_homogeneous(affine_similarity(scale, 0.0, centre * (1 - scale) + t))
+    if aug.flips and rng.random() < 0.5:
+        M = as_homogeneous(affine_flip_lr(size)) @ M
+    if aug.flips and rng.random() < 0.5:
+        M = as_homogeneous(affine_flip_ud(size)) @ M
+    if aug.turns:
+        M = as_homogeneous(affine_rot90(int(rng.integers(4)), size, size)) @ M
+    return M
+
+
+def hsv_jitter(image: np.ndarray, rng: np.random.Generator, aug: Augmentation) -> np.ndarray:
+    """Random hue shift and saturation/value gains (BGR uint8 in and out)."""
+    dh = rng.uniform(-aug.hue, aug.hue) * 180
+    gain_s, gain_v = rng.uniform(1 - aug.saturation, 1 + aug.saturation), rng.uniform(1 - aug.value, 1 + aug.value)
+    x = np.arange(256, dtype=np.float64)
+    lut_h = np.mod(x + dh, 180).astype(np.uint8)
+    lut_s = np.clip(x * gain_s, 0, 255).astype(np.uint8)
+    lut_v = np.clip(x * gain_v, 0, 255).astype(np.uint8)
+    h, s, v = cv2.split(cv2.cvtColor(image, cv2.COLOR_BGR2HSV))
+    hsv = cv2.merge([cv2.LUT(h, lut_h), cv2.LUT(s, lut_s), cv2.LUT(v, lut_v)])
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
+
+
+def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Generator | None = None,
+            aug: Augmentation = Augmentation()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Letterbox (and, given ``rng``, augment) one image and its labels ``(N, 6)``.
+
+    Returns the canvas (size, size, 3), the labels in canvas px, and the similarity A (2x3) that maps
+    image px to canvas px (its inverse brings detections back).
+    """
+    h, w = image.shape[:2]
+    A = as_homogeneous(letterbox_matrix(w, h, size))
+    labels = np.asarray(labels, dtype=np.float64).reshape(-1, 6)
+    if rng is not None:
+        A = augment_matrix(rng, size, transform_rbox(labels[:, 1:], A).reshape(-1, 5), aug) @ A
+    canvas = warp(image, A, size)
+    if rng is not None:
+        canvas = hsv_jitter(canvas, rng, aug)
+    out = labels.copy()
+    if len(out):
+        out[:, 1:] = transform_rbox(labels[:, 1:], A)
+    return canvas, out, A[:2]
+
+
+class RboxDataset(torch.utils.data.Dataset):
+    """Letterboxed (and optionally augmented) images as uint8 (3, S, S) BGR tensors with (N, 6) labels.
+
+    Augmentation of item i in epoch e draws from ``default_rng([seed, e, i])`` alone, so a resumed run
+    sees exactly the images an uninterrupted one would.
+    """
+
+    def __init__(self, records: list[ImageRecord], size: int, augment: Augmentation | None = None, seed: int = 0):
+        self.records, self.size, self.augment, self.seed, self.epoch = records, size, augment, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, i: int):
+        rec = self.records[i]
+        rng = np.random.default_rng([self.seed, self.epoch, i]) if self.augment is not None else None
+        canvas, labels, _ = prepare(read_image(rec.path), rec.labels, self.size, rng, self.augment or Augmentation())
+        return torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1))), torch.from_numpy(labels).float()
+
+
+def collate(batch):
+    """Stack images; concatenate labels with their batch index in front -> (N, 7)."""
+    images = torch.stack([im for im, _ in batch])
+    labels = [torch.cat([torch.full((len(l), 1), float(i)), l], dim=1) for i, (_, l) in enumerate(batch)]
+    return images, torch.cat(labels) if labels else torch.zeros((0, 7))
+
+
+def canvas_label_sizes(records: list[ImageRecord], size: int) -> np.ndarray:
+    """Every label's (w, h) after letterboxing to ``size``: what the anchors must fit."""
+    wh = [rec.labels[:, 3:5] * (size / max(rec.width, rec.height)) for rec in records]
+    return np.concatenate(wh) if wh else np.zeros((0, 2))

@@ -1,0 +1,170 @@
+"""Inference: ``detector.load(W).detect(image)`` -> detections with shape, rbox and score; drawing as the
+paper's Fig. 1 (pink ellipses, yellow rectangles, green confidence).
+
+``W`` is a checkpoint written by :func:`detector.train.train` (weights, config, anchors and class names)
+or the word ``classical`` for the OpenCV baseline, which answers the same ``detect`` call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from detector.data import prepare, read_image
+from detector.model import ModelConfig, RotatedDetector, decode
+from synthgen.errors import UserError
+from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
+
+PINK, YELLOW, GREEN = (180, 105, 255), (0, 255, 255), (0, 255, 0)  # BGR
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected face: ``shape`` "ellipse" | "rectangle", ``rbox`` (5,) in image px (geometry
+    convention: w >= h, angle in [-90, 90) deg; for an ellipse the full axes), ``score`` in [0, 1]."""
+
+    shape: str
+    rbox: np.ndarray
+    score: float
+
+
+def resolve_device(device: str = "auto") -> torch.device:
+    """``auto`` -> CUDA when present, else CPU; otherwise the named device (checked)."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {device}: no CUDA GPU is visible here; use --device cpu or auto")
+    try:
+        return torch.device(device)
+    except RuntimeError as exc:
+        raise UserError(f"--device {device!r} is not a torch device; use auto, cpu or cuda") from exc
+
+
+def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: float, iou: float,
+                pre_nms: int = 1000, max_det: int = 100) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Raw head output (B, H, W, A, 6 + C) -> per image (rboxes (K,5) canvas px, scores (K,), classes (K,)).
+
+    Score = confidence x best class probability; the ``pre_nms`` best above ``conf`` go to rotated NMS,
+    per class (rectangle IoU for rectangles, ellipse IoU for ellipses); the ``max_det`` best survive.
+    """
+    rboxes, obj, cls_p = decode(raw.float(), anchors)
+    best_p, best_c = cls_p.max(dim=-1)
+    scores = obj * best_p
+    out = []
+    for b in range(raw.shape[0]):
+        s, c, r = scores[b].reshape(-1), best_c[b].reshape(-1), rboxes[b].reshape(-1, 5)
+        keep = torch.nonzero(s >= conf).squeeze(1)
+        keep = keep[s[keep].argsort(descending=True)[:pre_nms]]
+        s, c, r = s[keep].cpu(), c[keep].cpu(), r[keep].cpu()
+        kept = []
+        for k, name in enumerate(class_names):
+            idx = torch.nonzero(c == k).squeeze(1)
+            if len(idx):
+                kept.append(idx[rotated_nms(r[idx].double(), s[idx].double(), iou, shape=name)])
+        kept = torch.cat(kept) if kept else torch.zeros(0, dtype=torch.long)
+        kept = kept[s[kept].argsort(descending=True)[:max_det]]
+        out.append((r[kept].double().numpy(), s[kept].double().numpy(), c[kept].numpy()))
+    return out
+
+
+class Detector:
+    """A trained network with its anchors, class names and input size; ``detect(image_bgr)``."""
+
+    def __init__(self, model: RotatedDetector, class_names, device: torch.device, conf: float = 0.25,
+                 iou: float = 0.45):
+        self.model = model.to(device).eval()
+        self.class_names, self.device, self.conf, self.iou = tuple(class_names), device, conf, iou
+        self.size = model.config.img
+        self.name = model.config.preset
+
+    @torch.inference_mode()
+    def detect(self, image: np.ndarray, conf: float | None = None, iou: float | None = None) -> list[Detection]:
+        """Detections in one BGR uint8 image (H, W, 3), best first."""
+        canvas, _, A = prepare(image, np.zeros((0, 6)), self.size)
+        x = torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1)))[None].to(self.device).float() / 255
+        raw = self.model(x)
+        (rboxes, scores, classes), = postprocess(raw, self.model.anchors, self.class_names,
+                                                 self.conf if conf is None else conf, self.iou if iou is None else iou)
+        if not len(rboxes):
+            return []
+        A_inv = cv2.invertAffineTransform(A)
+        rboxes = normalize_rbox(transform_rbox(rboxes, A_inv).reshape(-1, 5))
+        return [Detection(self.class_names[int(c)], r, float(s)) for r, s, c in zip(rboxes, scores, classes)]
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict:
+    """The checkpoint dict, or a UserError saying what is wrong with the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"--weights {path}: no such file; train one with `synthgen train` or pass 'classical'")
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=True)
+        ckpt["config"], ckpt["anchors"], ckpt["model"], ckpt["class_names"]  # noqa: B018 - presence check
+    except Exception as exc:  # a truncated file, or not a detector checkpoint
+        raise UserError(f"--weights {path} is not a detector checkpoint ({type(exc).__name__}: {exc})") from exc
+    return ckpt
+
+
+def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: float = 0.45):
+    """A ready detector: a checkpoint path, or ``"classical"`` for the OpenCV baseline."""
+    if str(weights) == "classical":
+        from detector.classical import ClassicalDetector
+
+        return ClassicalDetector(iou=iou)
+    dev = resolve_device(device)
+    ckpt = load_checkpoint(weights, dev)
+    config = ModelConfig.from_json(ckpt["config"])
+    model = RotatedDetector(config, torch.as_tensor(ckpt["anchors"]))
+    model.load_state_dict(ckpt["model"])
+    return Detector(model, ckpt["class_names"], dev, conf, iou)
+
+
+def draw(image: np.ndarray, detections: list[Detection], thickness: int = 2) -> np.ndarray:
+    """A copy of ``image`` with ellipses in pink, rectangles in yellow and each score in green."""
+    out = image.copy()
+    for det in detections:
+        cx, cy, w, h, angle = (float(v) for v in det.rbox)
+        if det.shape == "ellipse":
+            cv2.ellipse(out, ((cx, cy), (w, h), angle), PINK, thickness, cv2.LINE_AA)
+        else:
+            box = cv2.boxPoints(((cx, cy), (w, h), angle))
+            cv2.polylines(out, [np.round(box).astype(np.int32)], True, YELLOW, thickness, cv2.LINE_AA)
+        cv2.putText(out, f"{det.score:.2f}", (int(cx) - 14, int(cy) + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, GREEN, 1,
+                    cv2.LINE_AA)
+    return out
+
+
+def image_paths(source: str | Path) -> list[Path]:
+    """An image file, or the images of a folder (sorted)."""
+    source = Path(source)
+    if source.is_dir():
+        paths = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not paths:
+            raise UserError(f"{source} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        return paths
+    if not source.is_file():
+        raise UserError(f"{source}: no such image or folder")
+    return [source]
+
+
+def detect(source: str | Path, weights: str | Path, out: str | Path = "runs/detect", conf: float = 0.25,
+           device: str = "auto") -> list[Path]:
+    """Detect in an image or every image of a folder; write each drawn as ``OUT/<name>.png``."""
+    from detector.plots import write_png
+    from synthgen.progress import progress
+
+    paths = image_paths(source)
+    det = load(weights, device, conf=conf)
+    written = []
+    for path in progress(paths, total=len(paths), desc="detect", unit="img"):
+        image = read_image(path)
+        drawn = draw(image, det.detect(image))
+        dest = Path(out) / f"{path.stem}.png"
+        write_png(dest, drawn)
+        written.append(dest)
+    return written

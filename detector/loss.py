@@ -1,0 +1,160 @@
+"""The multi-task loss of the paper (eq. 4-6), with a periodic angle term beyond it.
+
+Per ground truth, one responsible predictor: the cell holding its centre and the rotated anchor of
+highest centred rotated IoU (so matching is already periodic in angle). Terms, summed and divided by
+the batch size:
+
+* centre: binary cross-entropy between sigmoid(tx), sigmoid(ty) and the centre's offset in its cell;
+* size: squared error on sqrt(w), sqrt(h), both in grid cells (so their scale matches the offsets');
+* angle: ``paper`` -- binary cross-entropy between atan(ta)/pi + 1/2 and the label's offset from the
+  anchor mapped the same way, (angle - angle_a)/180 + 1/2; ``periodic`` -- see below;
+* confidence: binary cross-entropy, target 1 for responsible predictors and 0 for the rest, except
+  predictors whose decoded box already overlaps a label (rotated IoU > ``ignore_iou``), which are not
+  pushed either way (YOLOv3);
+* classes: binary cross-entropy per class (one-hot target).
+
+Eq. 7 of the paper, as printed, is not a valid cross-entropy. Every target here (an offset in [0, 1),
+an objectness or class indicator) is a Bernoulli parameter t predicted through a sigmoid p, whose
+cross-entropy is the binary one, -[t log p + (1 - t) log(1 - p)]; that is what is implemented.
+
+Why ``periodic`` (the default): a rotated box has several parameterisations -- (w, h, a) is
+(h, w, a + 90), a square is itself turned by 90 deg, a circle by any angle -- and the label's
+normalised one (w >= h, a in [-90, 90)) jumps where h overtakes w or a crosses +-90. Matching by
+rotated IoU and wrapping the offset into [-90, 90) (done in both modes, else the paper's BCE target
+would leave [0, 1]) keep the responsible anchor near the box, but the paper's term still (1) treats
+offsets of +89 and -89 deg as 178 deg apart, (2) penalises a square's equivalent quarter turn, and
+(3) asks for an arbitrary labelled angle on circles. Periodic mode (1) takes, of the two
+parameterisations, the one whose angle is nearest the anchor's (targets follow the box, not its
+label); (2) penalises the angle error d by sin^2(k/2 * d) / (k/2)^2 -- equal to d^2 near 0, smooth and
+periodic: k = 2 (period 180 deg) for rectangles and ellipses, k = 4 (90 deg) for squares; (3) drops
+the angle term for circles. Which shapes are squares and circles is decided by
+:func:`synthgen.geometry.angle_period` (sides within 5 %), the same rule evaluation uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, decode
+from synthgen.geometry import angle_diff_deg, angle_period, rbox_iou_matrix
+
+ANGLE_LOSSES = ("paper", "periodic")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The lambdas of eq. 4 (all 1 by default: every term is already on a comparable scale)."""
+
+    centre: float = 1.0
+    size: float = 1.0
+    angle: float = 1.0
+    obj: float = 1.0
+    noobj: float = 1.0
+    cls: float = 1.0
+
+
+@dataclass(frozen=True)
+class Targets:
+    """Responsible predictors and what they should output (all 1-D over the matched labels)."""
+
+    b: torch.Tensor
+    gy: torch.Tensor
+    gx: torch.Tensor
+    a: torch.Tensor
+    cls: torch.Tensor
+    offset_xy: torch.Tensor  # (M, 2) centre offsets within the cell, [0, 1)
+    wh_cells: torch.Tensor  # (M, 2) target w, h in grid cells (parameterisation chosen for the anchor)
+    dangle_deg: torch.Tensor  # (M,) target angle offset from the anchor, [-90, 90)
+    angle_k: torch.Tensor  # (M,) 2 (period 180), 4 (period 90) or 0 (no angle: circle)
+
+
+def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, int], mode: str) -> Targets:
+    """Assign labels ``(N, 7) [batch, cls, cx, cy, w, h, angle_deg]`` (input px) to predictors."""
+    if mode not in ANGLE_LOSSES:
+        raise ValueError(f"angle loss must be one of {ANGLE_LOSSES}, got {mode!r}")
+    lab = labels.detach().double().cpu().numpy()
+    anc = anchors.detach().double().cpu().numpy()
+    gh, gw = grid
+    zeros_l, zeros_a = np.zeros((len(lab), 2)), np.zeros((len(anc), 2))
+    iou = rbox_iou_matrix(torch.from_numpy(np.hstack([zeros_l, lab[:, 4:7]])),
+                          torch.from_numpy(np.hstack([zeros_a, anc]))).numpy() if len(lab) else np.zeros((0, len(anc)))
+    a = iou.argmax(axis=1) if len(lab) else np.zeros(0, dtype=np.int64)
+    cx, cy = lab[:, 2] / OUTPUT_STRIDE, lab[:, 3] / OUTPUT_STRIDE
+    gx, gy = np.clip(np.floor(cx), 0, gw - 1), np.clip(np.floor(cy), 0, gh - 1)
+    w, h, angle = lab[:, 4], lab[:, 5], lab[:, 6]
+    d0 = angle_diff_deg(angle, anc[a, 2])
+    if mode == "periodic":
+        d1 = angle_diff_deg(angle + 90.0, anc[a, 2])
+        swap = np.abs(d1) < np.abs(d0)
+        tw, th, dangle = np.where(swap, h, w), np.where(swap, w, h), np.where(swap, d1, d0)
+        period = np.array([angle_period(CLASS_NAMES[int(c)], wi, hi) for c, wi, hi in zip(lab[:, 1], w, h)])
+        k = np.divide(360.0, period, out=np.zeros_like(period), where=period > 0)
+    else:
+        tw, th, dangle, k = w, h, d0, np.full(len(lab), 2)
+    t = lambda x, dtype=torch.float32: torch.as_tensor(np.asarray(x), dtype=dtype)  # noqa: E731
+    return Targets(
+        b=t(lab[:, 0], torch.long), gy=t(gy, torch.long), gx=t(gx, torch.long), a=t(a, torch.long),
+        cls=t(lab[:, 1], torch.long),
+        offset_xy=t(np.stack([cx - gx, cy - gy], axis=1)).clamp(0, 1),
+        wh_cells=t(np.stack([tw, th], axis=1) / OUTPUT_STRIDE),
+        dangle_deg=t(dangle), angle_k=t(k))
+
+
+def angle_term(pred_offset_rad: torch.Tensor, targets: Targets, mode: str) -> torch.Tensor:
+    """Per-label angle loss; ``pred_offset_rad = atan(ta)``, in (-pi/2, pi/2)."""
+    target_rad = torch.deg2rad(targets.dangle_deg.to(pred_offset_rad))
+    if mode == "paper":
+        p = (pred_offset_rad / math.pi + 0.5).clamp(1e-6, 1 - 1e-6)
+        return F.binary_cross_entropy(p, target_rad / math.pi + 0.5, reduction="none")
+    k = targets.angle_k.to(pred_offset_rad)
+    half = (k / 2).clamp(min=1)
+    return torch.where(k > 0, torch.sin(half * (pred_offset_rad - target_rad)) ** 2 / half ** 2,
+                       torch.zeros_like(pred_offset_rad))
+
+
+def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, ignore_iou: float) -> torch.Tensor:
+    """(B, H, W, A) True where a decoded prediction overlaps some label of its image above ``ignore_iou``."""
+    with torch.no_grad():
+        rboxes, _, _ = decode(raw.detach().float(), anchors)
+        mask = torch.zeros(rboxes.shape[:-1], dtype=torch.bool, device=raw.device)
+        for b in labels[:, 0].unique().long().tolist():
+            gts = labels[labels[:, 0] == b][:, 2:7]
+            flat = rboxes[b].reshape(-1, 5)
+            best = rbox_iou_matrix(flat.double().cpu(), gts.double().cpu()).max(dim=1).values
+            mask[b] = (best > ignore_iou).view(mask.shape[1:]).to(raw.device)
+    return mask
+
+
+def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tensor, mode: str = "periodic",
+                   weights: LossWeights = LossWeights(), ignore_iou: float = 0.5) -> tuple[torch.Tensor, dict]:
+    """Total loss (scalar) and its terms, for raw head output (B, H, W, A, 6 + C) and labels (N, 7)."""
+    raw = raw.float()
+    batch, gh, gw, _, _ = raw.shape
+    tg = build_targets(labels, anchors, (gh, gw), mode)
+    tg = Targets(**{k: v.to(raw.device) for k, v in tg.__dict__.items()})
+    obj_target = torch.zeros(raw.shape[:-1], device=raw.device)
+    noobj = ~ignore_mask(raw, anchors, labels, ignore_iou) if len(labels) else torch.ones_like(obj_target, dtype=torch.bool)
+    obj_target[tg.b, tg.gy, tg.gx, tg.a] = 1.0
+    noobj[tg.b, tg.gy, tg.gx, tg.a] = False
+
+    p = raw[tg.b, tg.gy, tg.gx, tg.a]  # (M, 6 + C)
+    anc = anchors.to(raw)[tg.a]
+    centre = F.binary_cross_entropy_with_logits(p[:, 0:2], tg.offset_xy, reduction="sum")
+    wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=4.0))
+    size = ((wh_pred.sqrt() - tg.wh_cells.sqrt()) ** 2).sum()
+    angle = angle_term(torch.atan(p[:, 4]), tg, mode).sum()
+    obj_logit = raw[..., 5]
+    obj = F.binary_cross_entropy_with_logits(obj_logit[obj_target > 0], obj_target[obj_target > 0], reduction="sum")
+    noobj_loss = F.binary_cross_entropy_with_logits(obj_logit[noobj], obj_target[noobj], reduction="sum")
+    cls = F.binary_cross_entropy_with_logits(p[:, BOX_FIELDS:], F.one_hot(tg.cls, raw.shape[-1] - BOX_FIELDS).to(p),
+                                             reduction="sum")
+    terms = {"centre": weights.centre * centre, "size": weights.size * size, "angle": weights.angle * angle,
+             "obj": weights.obj * obj, "noobj": weights.noobj * noobj_loss, "cls": weights.cls * cls}
+    terms = {k: v / batch for k, v in terms.items()}
+    total = sum(terms.values())
+    return total, {k: float(v.detach()) for k, v in terms.items()}

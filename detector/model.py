@@ -1,0 +1,118 @@
+"""The rotated ellipse/rectangle detector: Darknet-53 -> IFPF -> local inception on FM2 -> MRF head.
+
+Presets share one topology and differ in width and depth:
+
+* ``paper``: full Darknet-53 (width 1, blocks 1-2-8-8-4), 256-channel neck, 416x416 input.
+* ``cpu``: width 1/8, blocks 1-1-2-2-1, 64-channel neck, 416x416: the same modules, small enough to
+  train in about half an hour on two CPU cores and to run at video rate there.
+
+Head decoding (per cell (cx, cy) and rotated anchor (pw, ph, angle_a)), in input pixels::
+
+    bx = (sigmoid(tx) + cx) * stride      bw = pw * exp(tw)
+    by = (sigmoid(ty) + cy) * stride      bh = ph * exp(th)
+    angle = angle_a + atan(ta)  (degrees; wrapped into [-90, 90) by geometry.normalize_rbox)
+
+The predicted (w, h) need not satisfy w >= h; decoded boxes are normalised before they leave the
+detector, so every output follows the convention of :mod:`synthgen.geometry`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import torch
+from torch import nn
+
+from detector.darknet53 import DARKNET53_DEPTH, Darknet53
+from detector.ifpf import IFPF
+from detector.inception import LocalInception
+from detector.mrf import BOX_FIELDS, OUTPUT_STRIDE, MRFHead
+
+CLASS_NAMES = ("ellipse", "rectangle")  # class index i is COCO category_id i + 1
+MAX_LOG_SCALE = 4.0  # tw, th clamp when decoding: exp(4) = 55x the anchor, beyond any label
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything needed to rebuild the network (stored in every checkpoint)."""
+
+    preset: str
+    width: float
+    depth: tuple[int, ...]
+    neck: int
+    img: int
+    num_classes: int = len(CLASS_NAMES)
+    num_sizes: int = 3  # k of the k-means anchor sizes
+    angles: tuple[float, ...] = (-90.0, -60.0, -30.0, 0.0, 30.0, 60.0)  # anchor orientations, degrees
+
+    @property
+    def num_anchors(self) -> int:
+        return self.num_sizes * len(self.angles)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "ModelConfig":
+        return cls(**{**d, "depth": tuple(d["depth"]), "angles": tuple(d["angles"])})
+
+
+PRESETS = {
+    "paper": ModelConfig(preset="paper", width=1.0, depth=DARKNET53_DEPTH, neck=256, img=416),
+    "cpu": ModelConfig(preset="cpu", width=0.125, depth=(1, 1, 2, 2, 1), neck=64, img=416),
+}
+
+
+def preset_config(name: str, img: int | None = None) -> ModelConfig:
+    """The named preset, optionally at another input size (a multiple of 32)."""
+    from synthgen.errors import UserError
+
+    if name not in PRESETS:
+        raise UserError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    config = PRESETS[name] if img is None else replace(PRESETS[name], img=img)
+    if config.img % 32 or config.img < 64:
+        raise UserError(f"--img {config.img} must be a multiple of 32 and at least 64 (the backbone's stride)")
+    return config
+
+
+class RotatedDetector(nn.Module):
+    """``forward(images (B,3,S,S) in [0,1]) -> raw predictions (B, S/16, S/16, A, 6 + C)``."""
+
+    def __init__(self, config: ModelConfig, anchors: torch.Tensor):
+        super().__init__()
+        if anchors.shape != (config.num_anchors, 3):
+            raise ValueError(f"anchors must be ({config.num_anchors}, 3), got {tuple(anchors.shape)}")
+        self.config = config
+        self.backbone = Darknet53(config.width, config.depth)
+        self.ifpf = IFPF(self.backbone.out_channels, config.neck)
+        self.inception = LocalInception(config.neck)
+        self.head = MRFHead(config.neck, config.num_anchors, config.num_classes)
+        self.register_buffer("anchors", anchors.float().clone())  # (A, 3): pw, ph px; angle deg
+        self._init_confidence_bias()
+
+    def _init_confidence_bias(self, prior: float = 0.01) -> None:
+        """Start every confidence at ``prior``: with ~10^4 anchors and a handful of objects, a 0.5 start
+        would make the first steps only about suppressing background (RetinaNet's prior trick)."""
+        bias = self.head.predict.bias.detach().view(self.config.num_anchors, -1)
+        bias[:, 5] = -math.log((1 - prior) / prior)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        fm1, fm2, fm3 = self.ifpf(self.backbone(images))
+        return self.head(fm1, self.inception(fm2), fm3)
+
+
+def decode(raw: torch.Tensor, anchors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Raw head output -> (rboxes (B,H,W,A,5) input px/deg, confidence (B,H,W,A), class probs (B,H,W,A,C)).
+
+    Angles are ``angle_a + atan(ta)`` without wrapping; callers normalise before use as labels.
+    """
+    b, h, w, a, _ = raw.shape
+    ys, xs = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
+    cx = (torch.sigmoid(raw[..., 0]) + xs[None, :, :, None]) * OUTPUT_STRIDE
+    cy = (torch.sigmoid(raw[..., 1]) + ys[None, :, :, None]) * OUTPUT_STRIDE
+    bw = anchors[:, 0] * torch.exp(raw[..., 2].clamp(max=MAX_LOG_SCALE))
+    bh = anchors[:, 1] * torch.exp(raw[..., 3].clamp(max=MAX_LOG_SCALE))
+    angle = anchors[:, 2] + torch.rad2deg(torch.atan(raw[..., 4]))
+    rboxes = torch.stack([cx, cy, bw, bh, angle], dim=-1)
+    return rboxes, torch.sigmoid(raw[..., 5]), torch.sigmoid(raw[..., BOX_FIELDS:])

@@ -1,0 +1,180 @@
+"""From a seen top face and registered depth to a top-down grasp: where, at which yaw, how deep, how wide.
+
+1. Depth of the face: in each frame the median of the valid depth pixels near the face's centre pixel
+   (inside the face), then the median over the frames that have one -- robust to holes and outliers.
+   If no frame has depth near the centre, the valid pixels anywhere inside the face are used.
+2. The centre pixel and that depth give a point on the top face; its height fixes the top plane.
+   Casting the face's outline (rbox corners, or the ellipse as a polygon) onto that plane gives the
+   face in the world without perspective bias: its area centroid is the grasp centre (the ellipse
+   centre is not the circle centre's image), its extents the object's width, and for a box the
+   direction of its shorter side the closing direction of the fingers.
+3. Grasp depth from the primitive's height (the top plane above the table): the fingertips go down
+   half the height, at most the finger length less a margin, never closer than 1 cm to the table.
+4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face); cylinders
+   try twelve yaws. Each candidate is scored by the free space around its finger pads (the other
+   faces seen are obstacles when taller than the fingertips) and by how far the arm has to turn from
+   its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from grasp.camera import deproject, ray_plane
+from grasp.cell import HOME_Q, Cell, top_down_tcp
+from grasp.perception import Seen, face_polygon_px
+from synthgen.geometry import polygon_area, polygon_iou, polygon_to_rbox
+from synthgen.scene import Camera
+
+CENTRE_WINDOW = 0.3       # depth window radius, as a fraction of the face's smaller half-size (px)
+DEPTH_FRACTION = 0.5      # fingertips go this fraction of the object height below the top
+MIN_TIP_HEIGHT = 0.010    # m above the table
+OPENING_MARGIN = 0.020    # m of free travel per finger beyond the object's width
+PRE_GRASP_HEIGHT = 0.08   # m above the tallest nearby top
+LIFT_HEIGHT = 0.15        # m
+CLEARANCE_STEPS = (0.0, 0.005, 0.01, 0.02, 0.03)  # m: the margins tested around the finger pads
+ENOUGH_CLEARANCE = 0.02   # beyond this, more free space does not make a grasp better
+CYLINDER_YAWS = 12
+
+
+@dataclass(frozen=True)
+class Face3D:
+    """A seen top face located in the world."""
+
+    seen: Seen
+    centre_world: np.ndarray      # (3,) centre of the top face
+    polygon_xy: np.ndarray        # (N, 2) its outline on the top plane, world xy
+    width: float                  # shorter extent (m); the diameter for a circle
+    length: float                 # longer extent (m)
+    short_axis_yaw: float         # rad, world direction of the shorter extent (rectangles)
+
+    @property
+    def top_z(self) -> float:
+        return float(self.centre_world[2])
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """A top-down grasp of one face, with the joint solutions that make it reachable."""
+
+    face: Face3D
+    closing_yaw: float
+    opening: float
+    T_world_tcp: np.ndarray       # at the grasp
+    pre_height: float             # TCP z at the pre-grasp
+    lift_height: float            # TCP z after the lift
+    clearance: float              # m of free space around the pads (-1: a pad overlaps a neighbour)
+    q_pre: np.ndarray
+    q_grasp: np.ndarray
+    q_lift: np.ndarray
+
+    @property
+    def T_pre(self) -> np.ndarray:
+        return _at(self.T_world_tcp, self.pre_height)
+
+    @property
+    def T_lift(self) -> np.ndarray:
+        return _at(self.T_world_tcp, self.lift_height)
+
+
+def _disk_mask(shape, centre, radius) -> np.ndarray:
+    H, W = shape
+    v, u = np.ogrid[:H, :W]
+    return (u - centre[0]) ** 2 + (v - centre[1]) ** 2 <= radius**2
+
+
+def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
+    """Median over the frames of the median valid depth near the face centre (m), or None."""
+    shape = depths[0].shape
+    inside = np.zeros(shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(face_polygon_px(seen) * 4).astype(np.int32)], 1, shift=2)
+    inside = inside.astype(bool)
+    radius = max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2)
+    for region in (inside & _disk_mask(shape, seen.rbox[:2], radius), inside):
+        per_frame = [float(np.median(d[region & (d > 0)])) for d in depths if np.any(region & (d > 0))]
+        if per_frame:
+            return float(np.median(per_frame))
+    return None
+
+
+def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> Face3D | None:
+    """The face in the world from its centre pixel and depth (see the module docstring), or None."""
+    z_cam = face_depth(seen, depths)
+    if z_cam is None:
+        return None
+    top_z = float(deproject(camera, seen.rbox[:2], [z_cam])[0, 2])
+    poly = ray_plane(camera, face_polygon_px(seen), top_z)[:, :2]
+    fit = polygon_to_rbox(poly)  # world xy metres; centre = area centroid
+    if seen.shape == "ellipse":
+        width = length = 2.0 * float(np.sqrt(polygon_area(poly) / np.pi))
+        short_yaw = 0.0
+    else:
+        length, width = float(fit[2]), float(fit[3])
+        short_yaw = float(np.radians(fit[4]) + np.pi / 2)
+    return Face3D(seen, np.array([fit[0], fit[1], top_z]), poly, width, length, short_yaw)
+
+
+def _rectangle(centre_xy, axis_yaw, half_along, half_across) -> np.ndarray:
+    a = np.array([np.cos(axis_yaw), np.sin(axis_yaw)])
+    b = np.array([-a[1], a[0]])
+    return np.array([centre_xy + sa * half_along * a + sb * half_across * b
+                     for sa, sb in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+
+
+def clearance(cell: Cell, face: Face3D, others: list[Face3D], yaw: float, opening: float, tip_z: float) -> float:
+    """The largest tested margin (m) around the finger pads (and palm) free of taller neighbours; -1 if none."""
+    g = cell.gripper
+    width, thick, length = g.pad_size
+    c = face.centre_world[:2]
+    direction = np.array([np.cos(yaw), np.sin(yaw)])
+    best = -1.0
+    for margin in CLEARANCE_STEPS:
+        parts = [(_rectangle(c + s * (opening / 2 + thick / 2) * direction, yaw, thick / 2 + margin,
+                             width / 2 + margin), tip_z) for s in (1, -1)]
+        parts.append((_rectangle(c, yaw, g.palm_size[1] / 2 + margin, g.palm_size[0] / 2 + margin), tip_z + length))
+        if any(o.top_z > bottom and polygon_iou(rect, o.polygon_xy) > 0 for rect, bottom in parts for o in others):
+            break
+        best = margin
+    return best
+
+
+def plan_grasp(cell: Cell, face: Face3D, others: list[Face3D]) -> GraspPlan | str:
+    """The best reachable top-down grasp of ``face``; or the failure reason ("unreachable")."""
+    g = cell.gripper
+    if face.width > g.stroke - 0.01:
+        return "unreachable"  # wider than the gripper opens
+    opening = min(g.stroke, face.width + 2 * OPENING_MARGIN)
+    depth = np.clip(DEPTH_FRACTION * face.top_z, 0.015, g.finger_length - 0.015)
+    tip_z = max(face.top_z - depth, MIN_TIP_HEIGHT)
+    tallest = max([face.top_z] + [o.top_z for o in others])
+    pre_z = tallest + PRE_GRASP_HEIGHT
+    lift_z = tip_z + max(LIFT_HEIGHT, tallest + 0.05)
+    if face.seen.shape == "ellipse":
+        yaws = [2 * np.pi * k / CYLINDER_YAWS for k in range(CYLINDER_YAWS)]
+    else:
+        turns = 4 if face.length - face.width < 0.05 * face.length else 2
+        yaws = [face.short_axis_yaw + k * 2 * np.pi / turns for k in range(turns)]
+    best, best_key = None, None
+    for yaw in yaws:
+        T = top_down_tcp(np.array([*face.centre_world[:2], tip_z]), yaw)
+        free = clearance(cell, face, others, yaw, opening, tip_z)
+        q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
+        q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
+        q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)
+        if q_lift is None:
+            continue
+        key = (min(free, ENOUGH_CLEARANCE), -float(np.sum(np.abs(q_pre - HOME_Q))))
+        if best_key is None or key > best_key:
+            best_key = key
+            best = GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
+                             q_pre, q_grasp, q_lift)
+    return best if best is not None else "unreachable"
+
+
+def _at(T: np.ndarray, z: float) -> np.ndarray:
+    T = T.copy()
+    T[2, 3] = z
+    return T

@@ -1,0 +1,184 @@
+"""The grasp report: ``report.md`` (tables beside the paper's figures), ``trials.csv`` and failure strips.
+
+``OUT/`` holds one folder per setting (``oracle-none``, ``detector-zed``, ...) with its trial records;
+the report and the CSV cover every setting found there, so runs with different flags add up to one
+comparison.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import platform
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from grasp.trials import FAILURE_REASONS, Attempt, Recorder, group_succeeded
+from synthgen import atomic
+
+#: What the paper reports for its real UR5 cell (the issue's reading of its figures).
+PAPER = {"single_trials": 120, "clutter_groups": 20, "clutter_succeeded": 18,
+         "note": "UR5, Robotiq 3-finger gripper, ZED camera; the two clutter failures came from depth "
+                 "errors on glossy surfaces"}
+CSV_FIELDS = ("setting", "protocol", "group", "group_kind", "attempt", "object", "success", "reason",
+              "position_error_mm", "yaw_error_deg", "n_seen", "sim_s", "wall_s")
+STRIP_HEIGHT = 192
+
+
+# --------------------------------------------------------------------------------------------------
+# Failure strips
+
+
+def _caption(image: np.ndarray, text: str) -> np.ndarray:
+    out = image.copy()
+    cv2.rectangle(out, (0, 0), (out.shape[1], 18), (0, 0, 0), -1)
+    cv2.putText(out, text, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def failure_strip(recorder: Recorder, attempt: Attempt) -> np.ndarray:
+    """One row of images of a failed attempt: what the camera saw (detections drawn), then its phases."""
+    from detector.detect import Detection, draw  # the paper's Fig. 1 colours
+
+    panels = []
+    if attempt.attempt in recorder.looks:
+        bgr, seen = recorder.looks[attempt.attempt]
+        drawn = draw(bgr, [Detection(s.shape, s.rbox, s.score) for s in seen])
+        scale = STRIP_HEIGHT / drawn.shape[0]
+        panels.append(_caption(cv2.resize(drawn, (round(drawn.shape[1] * scale), STRIP_HEIGHT)),
+                               f"seen: {len(seen)}"))
+    for phase, image in recorder.frames.get(attempt.attempt, []):
+        scale = STRIP_HEIGHT / image.shape[0]
+        panels.append(_caption(cv2.resize(image, (round(image.shape[1] * scale), STRIP_HEIGHT)), phase))
+    strip = np.hstack(panels) if panels else np.zeros((STRIP_HEIGHT, 256, 3), np.uint8)
+    footer = np.zeros((22, strip.shape[1], 3), np.uint8)
+    text = (f"{attempt.protocol} {attempt.group} attempt {attempt.attempt}: {attempt.object or '(no object)'} "
+            f"-- {attempt.reason}; position error {attempt.position_error_mm:.1f} mm")
+    cv2.putText(footer, text, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 200, 255), 1, cv2.LINE_AA)
+    return np.vstack([strip, footer])
+
+
+def write_failure_strip(path: Path, recorder: Recorder, attempt: Attempt) -> None:
+    ok, png = cv2.imencode(".png", failure_strip(recorder, attempt))
+    atomic.write_bytes(path, png.tobytes())
+
+
+# --------------------------------------------------------------------------------------------------
+# Summaries
+
+
+def _records(folder: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((folder / "records").glob("*.json"))]
+
+
+def summarise(folder: Path) -> dict:
+    """Counts of one setting: single picks, clutter groups, failure classes, time."""
+    records = _records(folder)
+    single = [r for r in records if r["protocol"] == "single"]
+    clutter = [r for r in records if r["protocol"] == "clutter"]
+    single_attempts = [Attempt(**a) for r in single for a in r["attempts"]]
+    clutter_attempts = [Attempt(**a) for r in clutter for a in r["attempts"]]
+    per_object: dict[str, list[int]] = {}
+    for r in single:
+        ok = sum(a["success"] for a in r["attempts"])
+        entry = per_object.setdefault(r["objects"][0], [0, 0, r["group_kind"]])
+        entry[0] += ok
+        entry[1] += 1
+    groups = []
+    for r in clutter:
+        attempts = [Attempt(**a) for a in r["attempts"]]
+        groups.append({"index": r["index"], "kind": r["group_kind"], "objects": r["objects"],
+                       "attempts": len(attempts), "delivered": sum(a.success for a in attempts),
+                       "succeeded": group_succeeded(attempts, len(r["objects"])),
+                       "failures": [a.reason for a in attempts if not a.success]})
+    unreachable = sum(a.reason == "unreachable" for a in single_attempts)
+    errors = [a.position_error_mm for a in single_attempts + clutter_attempts if not math.isnan(a.position_error_mm)]
+    return {
+        "setting": folder.name,
+        "single_trials": len(single_attempts),
+        "single_success": sum(a.success for a in single_attempts),
+        "single_in_reach": len(single_attempts) - unreachable,
+        "per_object": per_object,
+        "clutter_groups": len(groups),
+        "clutter_succeeded": sum(g["succeeded"] for g in groups),
+        "clutter_attempts": len(clutter_attempts),
+        "clutter_picks": sum(a.success for a in clutter_attempts),
+        "groups": groups,
+        "failures_single": Counter(a.reason for a in single_attempts if not a.success),
+        "failures_clutter": Counter(a.reason for a in clutter_attempts if not a.success),
+        "median_position_error_mm": float(np.median(errors)) if errors else float("nan"),
+        "wall_s": sum(r["wall_s"] for r in records),
+        "sim_s": sum(a.sim_s for a in single_attempts + clutter_attempts),
+        "trials": len(records),
+    }
+
+
+def _pct(k: int, n: int) -> str:
+    return f"{k}/{n} ({100.0 * k / n:.1f} %)" if n else "-"
+
+
+def _table(headers, rows) -> list[str]:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def render_report(summaries: list[dict], notes: list[str], elapsed_s: float) -> str:
+    lines = ["# Grasp trials in the simulated UR5 cell", "",
+             "Protocol of the paper: single objects (12 objects, 6 cylinders and 6 boxes, x 10 random reachable "
+             "placements) and clutter (20 groups of 3-5 objects: 6 cylinder-only, 6 box-only, 8 mixed; a group "
+             "succeeds when every object is delivered with no failed attempt). Pybullet UR5 built from its DH "
+             "parameters, a two-finger Robotiq-style gripper (see `grasp/gripper.py` for why not the 3-finger), "
+             "a ZED-like RGB-D camera rendered by TinyRenderer; grasp centre from the detected face's centre "
+             "pixel and registered depth (median over 10 frames).", "",
+             "## Summary beside the paper", ""]
+    rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",
+             f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-")]
+    for s in summaries:
+        rows.append((s["setting"], _pct(s["single_success"], s["single_trials"]),
+                     _pct(s["single_success"], s["single_in_reach"]),
+                     f"{s['clutter_succeeded']}/{s['clutter_groups']}",
+                     _pct(s["clutter_picks"], s["clutter_attempts"])))
+    lines += _table(("setting", "single picks", "in-reach single picks", "clutter groups", "clutter attempts"), rows)
+    lines += [f"Paper: {PAPER['note']}.", ""]
+    for s in summaries:
+        lines += [f"## {s['setting']}", "", "### Single objects", ""]
+        lines += _table(("object", "kind", "delivered"),
+                        [(name, kind, _pct(ok, n)) for name, (ok, n, kind) in sorted(s["per_object"].items())])
+        lines += ["### Clutter groups", ""]
+        lines += _table(("group", "kind", "objects", "attempts", "delivered", "result", "failures"),
+                        [(g["index"], g["kind"], ", ".join(g["objects"]), g["attempts"],
+                          f"{g['delivered']}/{len(g['objects'])}", "ok" if g["succeeded"] else "FAILED",
+                          ", ".join(g["failures"]) or "-") for g in s["groups"]])
+        lines += ["### Failure classes", ""]
+        lines += _table(("class", "single", "clutter"),
+                        [(r, s["failures_single"].get(r, 0), s["failures_clutter"].get(r, 0)) for r in FAILURE_REASONS])
+        per_trial = s["wall_s"] / s["trials"] if s["trials"] else float("nan")
+        lines += [f"Median grasp-centre error {s['median_position_error_mm']:.2f} mm. Run time {s['wall_s']:.0f} s "
+                  f"of trials ({per_trial:.2f} s per trial, {s['sim_s']:.0f} s simulated) on "
+                  f"{platform.machine()} CPU.", ""]
+    if notes:
+        lines += ["## Objects left out", ""] + [f"- {n}" for n in notes] + [""]
+    lines += [f"This invocation took {elapsed_s:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def write_report(out: Path, notes: list[str], elapsed_s: float, current: str) -> dict:
+    """Write ``report.md`` and ``trials.csv`` over every setting in ``out``; the summary of ``current``."""
+    folders = sorted(p for p in out.iterdir() if (p / "records").is_dir())
+    summaries = [summarise(f) for f in folders]
+    atomic.write_text(out / "report.md", render_report(summaries, notes, elapsed_s))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for folder in folders:
+        for r in _records(folder):
+            for a in r["attempts"]:
+                writer.writerow({"setting": folder.name, **a})
+    atomic.write_text(out / "trials.csv", buf.getvalue())
+    return next(s for s in summaries if s["setting"] == current)

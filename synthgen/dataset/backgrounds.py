@@ -1,0 +1,385 @@
+"""Backgrounds the objects are pasted on: procedural demo table tops, imported photos or video frames.
+
+A background folder is a flat folder of images. ``demo_backgrounds`` fills one with procedural table tops
+(wood grain, laminate, cloth, a cluttered desk) so the pipeline runs without captured photos;
+``import_backgrounds`` takes a folder of photos or a video -- the captured backgrounds of the paper --
+samples frames, resizes them and drops near-duplicates by their difference hash (dHash).
+At render time :class:`BackgroundSet` lists the usable images once (a corrupt one is skipped with a
+warning) and :func:`sample_background` cuts a random view of one to the camera's size.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from synthgen import atomic
+from synthgen.errors import UserError
+from synthgen.progress import progress
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+DEMO_KINDS = ("wood", "laminate", "cloth", "desk")
+
+
+def warn(message: str) -> None:
+    """One ``warning: ...`` line on stderr (the run goes on)."""
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def image_files(folder: Path) -> list[Path]:
+    """The image files directly in ``folder``, sorted by name (hidden and temporary files ignored)."""
+    return sorted(p for p in folder.iterdir()
+                  if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
+
+
+# --------------------------------------------------------------------------------------------------
+# Procedural demo table tops
+
+
+def _fractal_noise(rng: np.random.Generator, shape: tuple[int, int], base_cells: int, octaves: int) -> np.ndarray:
+    """Smooth value noise in [-1, 1]: random grids upsampled bicubically, halving amplitude per octave."""
+    h, w = shape
+    total = np.zeros(shape, np.float32)
+    amplitude, norm = 1.0, 0.0
+    for octave in range(octaves):
+        cells = base_cells * 2 ** octave
+        grid = rng.standard_normal((max(2, round(cells * h / w)) + 1, cells + 1)).astype(np.float32)
+        total += amplitude * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        norm += amplitude
+        amplitude *= 0.5
+    total /= norm
+    return np.clip(total / (np.abs(total).max() + 1e-6), -1.0, 1.0)
+
+
+def _lerp_colours(t: np.ndarray, dark: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """Per-pixel mix of two BGR colours by ``t`` in [0, 1] -> float32 (H, W, 3) in 0..255."""
+    t = np.clip(t, 0.0, 1.0)[..., None]
+    return (dark * (1.0 - t) + light * t).astype(np.float32)
+
+
+def _wood(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """Planks with grain lines bent by low-frequency noise, each plank its own tone."""
+    h, w = shape
+    plank = rng.uniform(0.12, 0.3) * min(h, w)
+    angle = rng.choice([0.0, np.pi / 2]) + rng.uniform(-0.08, 0.08)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    across = xx * np.cos(angle) + yy * np.sin(angle)       # across the planks; grain runs along them
+    plank_id = np.floor(across / plank)
+    warp = _fractal_noise(rng, shape, 3, 4) * rng.uniform(8, 25)
+    grain = np.sin((across + warp + plank_id * 37.0) * rng.uniform(0.15, 0.45))
+    knots = _fractal_noise(rng, shape, 6, 3)
+    t = 0.55 + 0.2 * grain + 0.15 * knots
+    tone = rng.uniform(-0.12, 0.12, size=int(plank_id.max() - plank_id.min()) + 1)
+    t += tone[(plank_id - plank_id.min()).astype(int)]
+    dark = np.array(rng.choice([[20, 45, 90], [30, 60, 110], [15, 30, 60], [60, 90, 140]]), np.float32)
+    light = np.clip(dark * rng.uniform(1.6, 2.2) + 20, 0, 255)
+    img = _lerp_colours(t, dark, light)
+    seam = np.abs(across / plank - np.round(across / plank)) * plank < 1.2
+    img[seam] *= 0.55
+    return img
+
+
+def _laminate(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A plain plastic surface: one colour, faint mottling and speckle."""
+    base = np.array(rng.choice([[235, 235, 235], [200, 205, 210], [170, 190, 205], [60, 60, 60],
+                                [140, 150, 150], [210, 225, 235]]), np.float32)
+    base = np.clip(base + rng.uniform(-15, 15, 3), 0, 255)
+    mottle = _fractal_noise(rng, shape, 4, 5) * rng.uniform(4, 12)
+    speckle = (rng.random(shape) < rng.uniform(0.002, 0.02)) * rng.uniform(-40, 40)
+    return base[None, None, :] + (mottle + speckle)[..., None].astype(np.float32)
+
+
+def _cloth(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A woven table cloth: warp and weft threads, optionally a plaid of coloured stripes, soft folds."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    period = rng.uniform(2.5, 6.0)
+    weave = np.sin(2 * np.pi * xx / period) * np.sin(2 * np.pi * yy / period)
+    colour_a = rng.uniform(30, 220, 3).astype(np.float32)
+    img = colour_a[None, None, :] * (1.0 + 0.08 * weave[..., None])
+    if rng.random() < 0.6:                                   # plaid
+        colour_b = rng.uniform(30, 220, 3).astype(np.float32)
+        stripe = rng.uniform(20, 70)
+        band = ((np.floor(xx / stripe) + np.floor(yy / stripe)) % 2 == 0)[..., None]
+        img = np.where(band, 0.5 * (img + colour_b * (1.0 + 0.08 * weave[..., None])), img)
+    folds = _fractal_noise(rng, shape, 2, 3)
+    return img * (1.0 + 0.18 * folds[..., None])
+
+
+def _desk(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A cluttered desk: a wood or laminate top with papers, sticky notes, pens and cables on it."""
+    h, w = shape
+    img = (_wood if rng.random() < 0.5 else _laminate)(rng, shape)
+    shadow = np.zeros(shape, np.float32)
+    layer = img.copy()
+    for _ in range(int(rng.integers(4, 12))):
+        kind = rng.choice(["paper", "note", "pen", "cable"])
+        centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+        angle = float(rng.uniform(0, 180))
+        if kind in ("paper", "note"):
+            side = min(h, w) * (rng.uniform(0.25, 0.5) if kind == "paper" else rng.uniform(0.06, 0.12))
+            size = (side, side * (1.41 if kind == "paper" else 1.0))
+            colour = (rng.uniform(225, 250, 3) if kind == "paper"
+                      else np.array(rng.choice([[120, 240, 250], [200, 160, 250], [150, 250, 160]])))
+            poly = cv2.boxPoints((centre, size, angle)).astype(np.int32)
+            cv2.fillConvexPoly(shadow, poly + 4, 1.0)
+            cv2.fillConvexPoly(layer, poly, [float(c) for c in colour])
+            if kind == "paper":                               # lines of "text"
+                for k in range(int(rng.integers(5, 15))):
+                    frac = -0.4 + 0.8 * k / 15
+                    a = np.deg2rad(angle)
+                    ox, oy = np.cos(a + np.pi / 2) * frac * size[1], np.sin(a + np.pi / 2) * frac * size[1]
+                    dx, dy = np.cos(a) * 0.35 * size[0], np.sin(a) * 0.35 * size[0]
+                    p0 = (int(centre[0] + ox - dx), int(centre[1] + oy - dy))
+                    p1 = (int(centre[0] + ox + dx * rng.uniform(0.3, 1.0)), int(centre[1] + oy + dy))
+                    cv2.line(layer, p0, p1, (90, 90, 90), 1, cv2.LINE_AA)
+        elif kind == "pen":
+            length = min(h, w) * rng.uniform(0.15, 0.3)
+            a = np.deg2rad(angle)
+            p0 = (int(centre[0] - np.cos(a) * length / 2), int(centre[1] - np.sin(a) * length / 2))
+            p1 = (int(centre[0] + np.cos(a) * length / 2), int(centre[1] + np.sin(a) * length / 2))
+            thick = int(rng.integers(5, 10))
+            cv2.line(shadow, (p0[0] + 3, p0[1] + 3), (p1[0] + 3, p1[1] + 3), 1.0, thick)
+            cv2.line(layer, p0, p1, [float(c) for c in rng.uniform(0, 200, 3)], thick, cv2.LINE_AA)
+        else:
+            pts = np.cumsum(rng.normal(0, min(h, w) * 0.06, (12, 2)), axis=0) + centre
+            cv2.polylines(shadow, [(pts + 3).astype(np.int32)], False, 1.0, 6)
+            cv2.polylines(layer, [pts.astype(np.int32)], False, [float(c) for c in rng.uniform(0, 60, 3)], 5,
+                          cv2.LINE_AA)
+    shadow = cv2.GaussianBlur(shadow, (0, 0), 4)[..., None]
+    changed = np.any(layer != img, axis=2, keepdims=True)
+    img = img * (1.0 - 0.35 * shadow)
+    return np.where(changed, layer, img)
+
+
+_GENERATORS = {"wood": _wood, "laminate": _laminate, "cloth": _cloth, "desk": _desk}
+
+
+def demo_background(kind: str, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """One procedural table top of ``kind`` as BGR uint8 (height, width = ``size``[::-1]).
+
+    A photo-like finish is applied to every kind: uneven illumination (a broad gradient and vignette),
+    a slight defocus blur and sensor noise.
+    """
+    width, height = size
+    img = _GENERATORS[kind](rng, (height, width))
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    gx, gy = rng.uniform(-0.25, 0.25, 2)
+    light = 1.0 + gx * (xx / width - 0.5) + gy * (yy / height - 0.5)
+    r2 = ((xx - width / 2) / width) ** 2 + ((yy - height / 2) / height) ** 2
+    light *= 1.0 - rng.uniform(0.1, 0.4) * r2
+    img = img * light[..., None] * rng.uniform(0.75, 1.1)
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 1.0))
+    img = img + rng.normal(0.0, rng.uniform(1.0, 3.0), img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def demo_backgrounds(out: Path, n: int = 24, size: tuple[int, int] = (960, 720), seed: int = 0,
+                     if_empty: bool = False) -> list[Path]:
+    """Write ``n`` procedural table tops (the kinds in turn) to ``out`` as JPEGs; return their paths.
+
+    Background j is drawn from ``default_rng([seed, j])`` alone. With ``if_empty`` nothing is written
+    when ``out`` already holds images (``make dataset`` uses this to fill an empty default folder).
+    """
+    if n < 1:
+        raise UserError(f"--n must be at least 1 (got {n})")
+    if min(size) < 32:
+        raise UserError(f"--size {size[0]}x{size[1]} is too small: use at least 32x32")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"backgrounds folder {out} is a file: pass a folder")
+    if if_empty and out.is_dir() and image_files(out):
+        return []
+    _check_writable(out)
+    written = []
+    for j in progress(range(n), total=n, desc="demo backgrounds", unit="img"):
+        kind = DEMO_KINDS[j % len(DEMO_KINDS)]
+        img = demo_background(kind, size, np.random.default_rng([seed, j]))
+        path = out / f"demo-{kind}-{j:03d}.jpg"
+        atomic.write_bytes(path, _encode_jpeg(img))
+        written.append(path)
+    return written
+
+
+# --------------------------------------------------------------------------------------------------
+# Importing captured photos or a video
+
+
+def dhash(img: np.ndarray, hash_size: int = 8) -> int:
+    """Difference hash: the signs of horizontal brightness steps on a (hash_size+1) x hash_size thumbnail."""
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    thumb = cv2.resize(grey, (hash_size + 1, hash_size), interpolation=cv2.INTER_AREA).astype(np.int16)
+    bits = (thumb[:, 1:] > thumb[:, :-1]).ravel()
+    return int(sum(1 << k for k, b in enumerate(bits) if b))
+
+
+def _resize_short_side(img: np.ndarray, short_side: int) -> np.ndarray:
+    """Scale so the shorter side is ``short_side`` px (never upscales)."""
+    h, w = img.shape[:2]
+    scale = short_side / min(h, w)
+    if scale >= 1.0:
+        return img
+    return cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+
+
+def _video_frames(path: Path, every: int):
+    """Every ``every``-th frame of a video, decoded in order."""
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise UserError(f"cannot open video {path}: is it a video file OpenCV can read (mp4, avi, mov)?")
+    try:
+        k = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            if k % every == 0:
+                yield f"{path.stem}-f{k:06d}", frame
+            k += 1
+    finally:
+        cap.release()
+
+
+def _photos(folder: Path):
+    """The decodable photos of a folder; corrupt ones are skipped with a warning."""
+    for p in image_files(folder):
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            warn(f"skipping {p}: not a readable image")
+            continue
+        yield p.stem, img
+
+
+def import_backgrounds(source: Path, out: Path, short_side: int = 720, every: int = 15,
+                       max_hamming: int = 6, limit: int | None = None) -> list[Path]:
+    """Import captured backgrounds from a folder of photos or a video into ``out``; return new paths.
+
+    Video: every ``every``-th frame is sampled. Each image is scaled so its shorter side is at most
+    ``short_side`` px, and one whose dHash is within ``max_hamming`` bits of an image already kept
+    (in this import or in ``out``) is dropped as a near-duplicate. Nothing is written unless at least
+    one image survives.
+    """
+    source, out = Path(source), Path(out)
+    if not source.exists():
+        raise UserError(f"background source {source} does not exist: pass a folder of photos or a video file")
+    if every < 1 or short_side < 32 or max_hamming < 0:
+        raise UserError("--every must be >= 1, --short-side >= 32 and --max-hamming >= 0")
+    if source.is_dir():
+        if not image_files(source):
+            raise UserError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {source}")
+        frames = _photos(source)
+    elif source.suffix.lower() in VIDEO_SUFFIXES:
+        frames = _video_frames(source, every)
+    else:
+        raise UserError(f"{source} is neither a folder of photos nor a video ({', '.join(VIDEO_SUFFIXES)})")
+    kept_hashes = []
+    if out.is_dir():
+        for p in image_files(out):
+            img = cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_4)
+            if img is not None:
+                kept_hashes.append(dhash(img))
+    selected = []
+    for name, img in progress(frames, desc="import backgrounds", unit="img"):
+        h = dhash(img)
+        if any(bin(h ^ k).count("1") <= max_hamming for k in kept_hashes):
+            continue
+        kept_hashes.append(h)
+        selected.append((name, _resize_short_side(img, short_side)))
+        if limit is not None and len(selected) >= limit:
+            break
+    if not selected:
+        raise UserError(f"no new backgrounds in {source}: every image was unreadable or a near-duplicate "
+                        f"(raise --max-hamming {max_hamming} to keep more)")
+    _check_writable(out)
+    written = []
+    for name, img in selected:
+        path = out / f"{name}.jpg"
+        atomic.write_bytes(path, _encode_jpeg(img))
+        written.append(path)
+    return written
+
+
+def _encode_jpeg(img: np.ndarray, quality: int = 92) -> bytes:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok, "OpenCV failed to encode a JPEG"
+    return buf.tobytes()
+
+
+def _check_writable(folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic.write_bytes(folder / ".write-test", b"")
+        (folder / ".write-test").unlink()
+    except OSError as exc:
+        raise UserError(f"cannot write to {folder}: {exc.strerror}; choose a writable folder") from None
+
+
+# --------------------------------------------------------------------------------------------------
+# Using backgrounds at render time
+
+
+@dataclass(frozen=True)
+class BackgroundSet:
+    """The usable background images of a folder, in name order (the order image seeds index)."""
+
+    paths: tuple[Path, ...]
+
+    @classmethod
+    def scan(cls, folder: Path) -> "BackgroundSet":
+        """List and test-decode every image of ``folder``; corrupt ones are skipped with a warning.
+
+        Raises :class:`UserError` when the folder is missing or holds no readable image.
+        """
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise UserError(f"backgrounds folder {folder} does not exist: create it with "
+                            f"'synthgen backgrounds demo --out {folder}' or 'synthgen backgrounds import PATH'")
+        usable = []
+        for p in image_files(folder):
+            if cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+                warn(f"skipping background {p}: not a readable image")
+            else:
+                usable.append(p)
+        if not usable:
+            raise UserError(f"no readable background images in {folder}: add photos with "
+                            f"'synthgen backgrounds import PATH' or run 'synthgen backgrounds demo --out {folder}'")
+        return cls(tuple(usable))
+
+    def load(self, index: int) -> np.ndarray:
+        """Background ``index`` as BGR uint8 (decoded once per process, then kept)."""
+        return _decode(self.paths[index])
+
+
+@lru_cache(maxsize=64)
+def _decode(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UserError(f"background {path} became unreadable during the run; restore it and re-run to resume")
+    img.setflags(write=False)
+    return img
+
+
+def sample_background(backgrounds: BackgroundSet, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A random view of a random background at ``size`` = (width, height): crop, zoom and flips.
+
+    The crop keeps the output's aspect ratio and spans 40-100 % of the largest such crop, so one photo is
+    seen at several scales. (Backgrounds carry no labels, so whole-pixel crops are exact enough.)
+    """
+    width, height = size
+    src = backgrounds.load(int(rng.integers(len(backgrounds.paths))))
+    sh, sw = src.shape[:2]
+    scale = min(sw / width, sh / height) * float(rng.uniform(0.4, 1.0))
+    cw, ch = max(1, round(width * scale)), max(1, round(height * scale))
+    x0, y0 = int(rng.integers(sw - cw + 1)), int(rng.integers(sh - ch + 1))
+    crop = src[y0:y0 + ch, x0:x0 + cw]
+    flip = int(rng.integers(4))                              # none, vertical, horizontal, both
+    if flip:
+        crop = cv2.flip(crop, {1: 0, 2: 1, 3: -1}[flip])
+    interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
+    return cv2.resize(crop, (width, height), interpolation=interp)

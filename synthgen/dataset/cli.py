@@ -1,0 +1,150 @@
+"""Command line of the dataset stage: ``render``, ``export``, ``validate``, ``show`` and ``backgrounds``.
+
+Each command parses its flags and calls the function of the same name.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+import click
+
+from synthgen.errors import UserError
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--size {text!r} must be WIDTHxHEIGHT in pixels, e.g. 960x720") from None
+    return w, h
+
+
+@click.command("render")
+@click.option("--meshes", type=click.Path(path_type=Path), default=Path("meshes"), show_default=True,
+              help="Mesh library (NAME/mesh + primitive.json).")
+@click.option("--backgrounds", type=click.Path(path_type=Path), default=Path("backgrounds"), show_default=True,
+              help="Folder of background images.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Dataset folder to write (or resume).")
+@click.option("-n", "n", type=int, default=300, show_default=True, help="Number of images.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True, help="Processes; any count gives the same bytes.")
+@click.option("--camera", default="default", show_default=True, help="default | zed-vga | zed-hd720 | d435 | custom.")
+@click.option("--width", type=int, default=None, help="Image width (rescales a preset; required for custom).")
+@click.option("--height", type=int, default=None, help="Image height.")
+@click.option("--fx", type=float, default=None, help="Focal length in pixels (custom, or override).")
+@click.option("--fy", type=float, default=None, help="Vertical focal length in pixels (defaults to fx).")
+@click.option("--elevation", default="30:90", show_default=True, help="Camera elevation MIN:MAX, degrees above the table.")
+@click.option("--distance", default="0.4:1.2", show_default=True, help="Camera distance MIN:MAX, metres.")
+@click.option("--roll", default="-180:180", show_default=True, help="Camera roll MIN:MAX about its axis, degrees.")
+@click.option("--objects-per-image", default="1:6", show_default=True, help="Objects pasted per image, MIN:MAX.")
+@click.option("--max-overlap", type=float, default=0.3, show_default=True,
+              help="Largest fraction of an object's silhouette another may cover.")
+@click.option("--blend", default="mix", show_default=True, help="none | feather | poisson | motion | mix (per object).")
+@click.option("--no-augment", is_flag=True, help="No photometric augmentation (noise, colour, JPEG quality).")
+@click.option("--appearance", default="random", show_default=True, help="random (material jitter) | fixed.")
+@click.option("--image-format", default="jpg", show_default=True, help="jpg | png.")
+@click.option("--split", default="0.8:0.1:0.1", show_default=True, help="TRAIN:VAL:TEST fractions.")
+@click.option("--min-visible", type=float, default=0.6, show_default=True,
+              help="Label a face only when at least this fraction of it is seen.")
+@click.option("--viewpoints", type=int, default=64, show_default=True,
+              help="Rendered views per object (each its own viewpoint, lights, material and resting pose).")
+@click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
+              help="off: render every object of every image (the naive pipeline; same output).")
+@click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)
+@click.option("--overwrite", is_flag=True, help="Delete an existing dataset in --out and start over.")
+def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
+               roll, objects_per_image, max_overlap, blend, no_augment, appearance, image_format, split,
+               min_visible, viewpoints, sprite_cache, cache_dir, overwrite):
+    """Render a labelled dataset: sprites of the mesh library composited on backgrounds."""
+    from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
+    from synthgen.dataset.writer import render
+
+    config = RenderConfig(
+        meshes=meshes, backgrounds=backgrounds, out=out, n=n, seed=seed, workers=workers, camera=camera,
+        width=width, height=height, fx=fx, fy=fy, elevation=elevation, distance=distance, roll=roll,
+        objects_per_image=parse_int_range(objects_per_image, "--objects-per-image", 1, 64),
+        max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
+        image_format=image_format, split=parse_split(split), min_visible=min_visible, viewpoints=viewpoints,
+        sprite_cache=sprite_cache == "on", cache_dir=cache_dir)
+    summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite)
+    counts = summary["counts"]
+    click.echo(f"wrote {counts['images']} images with {sum(counts['per_class'].values())} labels to {out} "
+               f"({', '.join(f'{k}: {v}' for k, v in counts['per_class'].items()) or 'no labels'})")
+
+
+@click.command("export")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--format", "format_", type=click.Choice(["dota", "yolo-obb"]), required=True)
+def export_cmd(out, format_):
+    """Write DOTA or YOLO-OBB labels (with an Ultralytics dataset YAML) for a rendered dataset."""
+    from synthgen.dataset.export import export
+
+    written = export(out, format_)
+    click.echo(f"wrote {len(written)} {format_} files under {out}")
+
+
+@click.command("validate")
+@click.argument("out", type=click.Path(path_type=Path))
+def validate_cmd(out):
+    """Check that every image decodes, every label is well-formed and in bounds, and pycocotools loads."""
+    from synthgen.dataset.validate import validate
+
+    report = validate(out)
+    for problem in report.problems[:20]:
+        click.echo(f"problem: {problem}", err=True)
+    if report.problems:
+        raise UserError(f"{out}: {len(report.problems)} problems (first: {report.problems[0]})")
+    click.echo(f"{out}: ok: {report.summary()}")
+
+
+@click.command("show")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--n", "n", type=int, default=16, show_default=True, help="Images on the sheet.")
+@click.option("--out", "sheet", type=click.Path(path_type=Path), default=Path("sheet.png"), show_default=True,
+              help="PNG to write.")
+def show_cmd(out, n, sheet):
+    """Draw a contact sheet: ellipses pink, rectangles yellow."""
+    from synthgen.dataset.sheet import show
+
+    click.echo(f"wrote {show(out, n, sheet)}")
+
+
+@click.group("backgrounds")
+def backgrounds():
+    """Background images: procedural demo table tops, or captured photos and video."""
+
+
+@backgrounds.command("demo")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("backgrounds"), show_default=True)
+@click.option("--n", "n", type=int, default=24, show_default=True)
+@click.option("--size", default="960x720", show_default=True, help="WIDTHxHEIGHT.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--if-empty", is_flag=True, help="Do nothing when the folder already holds images.")
+def backgrounds_demo(out, n, size, seed, if_empty):
+    """Generate procedural table tops: wood grain, laminate, cloth, cluttered desk."""
+    from synthgen.dataset.backgrounds import demo_backgrounds
+
+    written = demo_backgrounds(out, n, _size(size), seed, if_empty)
+    click.echo(f"wrote {len(written)} demo backgrounds to {out}" if written else f"{out} already holds backgrounds")
+
+
+@backgrounds.command("import")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=Path("backgrounds"), show_default=True)
+@click.option("--short-side", type=int, default=720, show_default=True, help="Shrink so the short side is at most this.")
+@click.option("--every", type=int, default=15, show_default=True, help="Video: sample every N-th frame.")
+@click.option("--max-hamming", type=int, default=6, show_default=True,
+              help="Drop an image within this many dHash bits of one already kept.")
+@click.option("--limit", type=int, default=None, help="Keep at most this many new images.")
+def backgrounds_import(source, out, short_side, every, max_hamming, limit):
+    """Import captured backgrounds from a folder of photos or a video."""
+    from synthgen.dataset.backgrounds import import_backgrounds
+
+    written = import_backgrounds(source, out, short_side, every, max_hamming, limit)
+    click.echo(f"imported {len(written)} backgrounds into {out}")
+
+
+COMMANDS = (render_cmd, export_cmd, validate_cmd, show_cmd, backgrounds)

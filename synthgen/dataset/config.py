@@ -1,0 +1,144 @@
+"""The render configuration: every flag of ``synthgen render``, parsed and checked once.
+
+:class:`RenderConfig` is a plain frozen record. Everything that decides the pixels and labels is in
+:meth:`RenderConfig.fingerprint`; re-running a command with the same fingerprint into the same folder
+resumes it, any other is refused. ``workers`` and the cache settings only decide how fast the same bytes
+appear, so they are left out of it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from synthgen.errors import UserError
+from synthgen.render.viewpoints import ViewSpec, parse_range
+
+BLENDS = ("none", "feather", "poisson", "motion", "mix")
+IMAGE_FORMATS = ("jpg", "png")
+SPLITS = ("train", "val", "test")
+
+
+def parse_int_range(text: str, what: str, lo: int, hi: int) -> tuple[int, int]:
+    """``"MIN:MAX"`` (or one integer) of integers in ``[lo, hi]``."""
+    a, b = parse_range(text, what, lo, hi)
+    if a != int(a) or b != int(b):
+        raise UserError(f"{what} {text!r} must be whole numbers, e.g. 1:6")
+    return int(a), int(b)
+
+
+def parse_split(text: str) -> tuple[float, float, float]:
+    """``"TRAIN:VAL:TEST"`` fractions (any non-negative weights, normalised; zeros allowed)."""
+    parts = str(text).split(":")
+    try:
+        weights = [float(p) for p in parts]
+    except ValueError:
+        weights = []
+    if len(weights) != 3 or any(w < 0 or not math.isfinite(w) for w in weights) or sum(weights) <= 0:
+        raise UserError(f"--split {text!r} must be three non-negative numbers TRAIN:VAL:TEST with a positive "
+                        "sum, e.g. 0.8:0.1:0.1 or 0:0:1")
+    total = sum(weights)
+    return tuple(w / total for w in weights)
+
+
+def split_counts(n: int, fractions: tuple[float, float, float]) -> tuple[int, int, int]:
+    """Image counts per split summing to ``n`` (largest remainder; ties go to the earlier split)."""
+    exact = [f * n for f in fractions]
+    counts = [math.floor(x) for x in exact]
+    order = sorted(range(3), key=lambda k: (-(exact[k] - counts[k]), k))
+    for k in order[: n - sum(counts)]:
+        counts[k] += 1
+    return tuple(counts)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """What ``synthgen render`` makes (see ``synthgen render --help`` for each flag)."""
+
+    meshes: Path
+    backgrounds: Path
+    out: Path
+    n: int = 300
+    seed: int = 0
+    camera: str = "default"
+    width: int | None = None
+    height: int | None = None
+    fx: float | None = None
+    fy: float | None = None
+    elevation: str = "30:90"
+    distance: str = "0.4:1.2"
+    roll: str = "-180:180"
+    objects_per_image: tuple[int, int] = (1, 6)
+    max_overlap: float = 0.3
+    blend: str = "mix"
+    augment: bool = True
+    appearance: str = "random"
+    image_format: str = "jpg"
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    min_visible: float = 0.6
+    viewpoints: int = 64
+    sprite_cache: bool = True
+    cache_dir: Path = field(default=Path(".cache/sprites"))
+    workers: int = 1
+
+    def __post_init__(self):
+        for name in ("meshes", "backgrounds", "out", "cache_dir"):
+            object.__setattr__(self, name, Path(getattr(self, name)))
+        k0, k1 = self.objects_per_image
+        checks = [
+            (self.n >= 1, f"-n must be at least 1 (got {self.n})"),
+            (0 <= self.seed < 2**63, f"--seed must be a non-negative integer (got {self.seed})"),
+            (1 <= k0 <= k1 <= 64, f"--objects-per-image {k0}:{k1} must satisfy 1 <= MIN <= MAX <= 64"),
+            (0.0 <= self.max_overlap <= 1.0, f"--max-overlap {self.max_overlap} must lie in [0, 1]"),
+            (self.blend in BLENDS, f"--blend {self.blend!r} must be one of {', '.join(BLENDS)}"),
+            (self.appearance in ("random", "fixed"), f"--appearance {self.appearance!r} must be random or fixed"),
+            (self.image_format in IMAGE_FORMATS, f"--image-format {self.image_format!r} must be jpg or png"),
+            (0.0 < self.min_visible <= 1.0, f"--min-visible {self.min_visible} must lie in (0, 1]"),
+            (self.viewpoints >= 1, f"--viewpoints must be at least 1 (got {self.viewpoints})"),
+            (1 <= self.workers <= 256, f"--workers must lie in 1..256 (got {self.workers})"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise UserError(message)
+        self.view_spec  # parses and checks --elevation, --distance and --roll
+        self.camera_model  # checks the camera flags
+
+    @property
+    def view_spec(self) -> ViewSpec:
+        return ViewSpec.parse(self.elevation, self.distance, self.roll)
+
+    @property
+    def camera_model(self):
+        from synthgen.render.camera import make_camera
+
+        return make_camera(self.camera, self.width, self.height, self.fx, self.fy)
+
+    @property
+    def split_ranges(self) -> dict[str, range]:
+        """Image indices of each split: consecutive blocks (images are i.i.d., so blocks are fair)."""
+        counts = split_counts(self.n, self.split)
+        starts = [0, counts[0], counts[0] + counts[1]]
+        return {name: range(s, s + c) for name, s, c in zip(SPLITS, starts, counts)}
+
+    def split_of(self, index: int) -> str:
+        return next(name for name, r in self.split_ranges.items() if index in r)
+
+    def fingerprint(self) -> dict:
+        """Everything that decides the output's bytes (paths resolved), as JSON-ready values."""
+        camera = self.camera_model
+        return {
+            "meshes": str(self.meshes.resolve()), "backgrounds": str(self.backgrounds.resolve()),
+            "n": self.n, "seed": self.seed,
+            "camera": {"preset": self.camera, "width": camera.width, "height": camera.height,
+                       "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy},
+            "elevation_deg": [math.degrees(e) for e in self.view_spec.elevation],
+            "distance_m": list(self.view_spec.distance), "roll_deg": [math.degrees(r) for r in self.view_spec.roll],
+            "objects_per_image": list(self.objects_per_image), "max_overlap": self.max_overlap,
+            "blend": self.blend, "augment": self.augment, "appearance": self.appearance,
+            "image_format": self.image_format, "split": list(self.split), "min_visible": self.min_visible,
+            "viewpoints": self.viewpoints,
+        }
+
+    def replace(self, **changes) -> "RenderConfig":
+        return replace(self, **changes)

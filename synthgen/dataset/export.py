@@ -1,0 +1,132 @@
+"""Export a rendered dataset to the DOTA and Ultralytics YOLO-OBB label formats, and read them back.
+
+Both formats describe a rotated box by its four corners. They are read by tools that scale labels
+with the image about its corner, i.e. treat ``[0, W]`` as the image's extent, so corners are written
+in that convention: ``x = u + 1/2`` where ``u`` is the pixel-centre coordinate of
+:mod:`synthgen.geometry` used in the COCO files.
+
+* DOTA: ``dota/{split}/labelTxt/NNNNNN.txt`` with lines ``x1 y1 x2 y2 x3 y3 x4 y4 CATEGORY DIFFICULT``
+  in pixels after the two DOTA header lines; ``dota/{split}/images`` links to ``images/{split}``.
+* YOLO-OBB: ``labels/{split}/NNNNNN.txt`` beside ``images/{split}`` (where Ultralytics looks) with lines
+  ``CLASS x1 y1 ... x4 y4`` normalised by the image size and clipped to [0, 1] as Ultralytics requires
+  (a box cut by the border loses its outside corners there), plus ``yolo-obb.yaml``, the dataset file
+  ``yolo obb train data=OUT/yolo-obb.yaml`` reads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from synthgen import atomic
+from synthgen.dataset.config import SPLITS
+from synthgen.errors import UserError
+from synthgen.geometry import polygon_to_rbox, rbox_to_polygon
+
+FORMATS = ("dota", "yolo-obb")
+CLASS_NAMES = ("ellipse", "rectangle")  # YOLO class k is COCO category k + 1
+
+
+def _splits(out: Path) -> dict[str, dict]:
+    """The COCO documents of a dataset folder, by split (splits without a file are absent)."""
+    out = Path(out)
+    if not (out / "dataset.json").is_file():
+        raise UserError(f"{out} is not a finished synthgen dataset (no dataset.json): render it with "
+                        "'synthgen render --out OUT' (re-running the same command finishes an interrupted run)")
+    docs = {}
+    for split in SPLITS:
+        path = out / "annotations" / f"instances_{split}.json"
+        if path.is_file():
+            docs[split] = json.loads(path.read_text())
+    return docs
+
+
+def _by_image(doc: dict) -> dict[int, list[dict]]:
+    anns = {im["id"]: [] for im in doc["images"]}
+    for a in doc["annotations"]:
+        anns[a["image_id"]].append(a)
+    return anns
+
+
+def _corners(rbox) -> np.ndarray:
+    """Corners (4, 2) of an rbox in the corner convention of the export formats."""
+    return rbox_to_polygon(np.asarray(rbox, dtype=np.float64)) + 0.5
+
+
+def dota_lines(annotations: list[dict]) -> str:
+    lines = ["imagesource:synthgen", "gsd:null"]
+    for a in annotations:
+        xy = " ".join(f"{v:.3f}" for v in _corners(a["rbox"]).ravel())
+        lines.append(f"{xy} {a['shape']} 0")
+    return "\n".join(lines) + "\n"
+
+
+def yolo_obb_lines(annotations: list[dict], width: int, height: int) -> str:
+    lines = []
+    for a in annotations:
+        xy = np.clip(_corners(a["rbox"]) / [width, height], 0.0, 1.0)
+        lines.append(f"{CLASS_NAMES.index(a['shape'])} " + " ".join(f"{v:.6f}" for v in xy.ravel()))
+    return "".join(line + "\n" for line in lines)
+
+
+def yolo_yaml(out: Path, splits: list[str]) -> str:
+    """The Ultralytics dataset file (YAML; paths quoted as JSON strings, which YAML reads as-is)."""
+    lines = ["# Ultralytics YOLO-OBB dataset written by 'synthgen export'", f"path: {json.dumps(str(out.resolve()))}"]
+    lines += [f"{split}: {json.dumps(f'images/{split}')}" for split in splits]
+    lines += ["names:"] + [f"  {k}: {name}" for k, name in enumerate(CLASS_NAMES)]
+    return "\n".join(lines) + "\n"
+
+
+def export(out: Path, format: str) -> list[Path]:
+    """Write ``format`` labels for every image of the dataset in ``out``; return the files written."""
+    if format not in FORMATS:
+        raise UserError(f"--format {format!r} must be one of {', '.join(FORMATS)}")
+    out = Path(out)
+    docs = _splits(out)
+    written = []
+    for split, doc in docs.items():
+        anns = _by_image(doc)
+        for im in doc["images"]:
+            stem = Path(im["file_name"]).stem
+            if format == "dota":
+                path = out / "dota" / split / "labelTxt" / f"{stem}.txt"
+                atomic.write_text(path, dota_lines(anns[im["id"]]))
+            else:
+                path = out / "labels" / split / f"{stem}.txt"
+                atomic.write_text(path, yolo_obb_lines(anns[im["id"]], im["width"], im["height"]))
+            written.append(path)
+        if format == "dota":
+            link = out / "dota" / split / "images"
+            if not link.is_symlink():
+                os.symlink(Path("..", "..", "images", split), link)
+    if format == "yolo-obb":
+        splits = [s for s, doc in docs.items() if doc["images"]]
+        path = out / "yolo-obb.yaml"
+        atomic.write_text(path, yolo_yaml(out, splits))
+        written.append(path)
+    return written
+
+
+def read_dota(path: Path) -> list[tuple[str, np.ndarray]]:
+    """``(category, rbox)`` per object of a DOTA label file, rboxes back in pixel-centre coordinates."""
+    objects = []
+    for line in Path(path).read_text().splitlines():
+        parts = line.split()
+        if len(parts) < 9:
+            continue  # the imagesource/gsd header
+        corners = np.array([float(v) for v in parts[:8]]).reshape(4, 2) - 0.5
+        objects.append((parts[8], polygon_to_rbox(corners)))
+    return objects
+
+
+def read_yolo_obb(path: Path, width: int, height: int) -> list[tuple[str, np.ndarray]]:
+    """``(class name, rbox)`` per object of a YOLO-OBB label file of a ``width`` x ``height`` image."""
+    objects = []
+    for line in Path(path).read_text().splitlines():
+        parts = line.split()
+        corners = np.array([float(v) for v in parts[1:9]]).reshape(4, 2) * [width, height] - 0.5
+        objects.append((CLASS_NAMES[int(parts[0])], polygon_to_rbox(corners)))
+    return objects

@@ -1,0 +1,117 @@
+"""``synthgen validate OUT``: every image decodes at its stated size, every label is well-formed and in
+bounds, and pycocotools loads each annotation file."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from synthgen.dataset.coco import CATEGORY_ID
+from synthgen.dataset.config import SPLITS
+from synthgen.errors import UserError
+
+TOL_PX = 1e-3  # stored coordinates are rounded to 1/1000 px
+
+
+@dataclass
+class Report:
+    images: int = 0
+    annotations: int = 0
+    splits: dict = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        per_split = ", ".join(f"{s} {n['images']} images / {n['annotations']} labels" for s, n in self.splits.items())
+        return (f"{self.images} images, {self.annotations} labels ({per_split}); pycocotools loads every file; "
+                f"{len(self.problems)} problems")
+
+
+def _check_annotation(a: dict, im: dict) -> list[str]:
+    """Problems of one annotation of image ``im``."""
+    where = f"annotation {a.get('id')} of image {im['file_name']}"
+    problems = []
+    w_img, h_img = im["width"], im["height"]
+    lo, hi_x, hi_y = -0.5 - TOL_PX, w_img - 0.5 + TOL_PX, h_img - 0.5 + TOL_PX
+    shape = a.get("shape")
+    if CATEGORY_ID.get(shape) != a.get("category_id"):
+        problems.append(f"{where}: category_id {a.get('category_id')} does not match shape {shape!r}")
+    rbox = np.asarray(a.get("rbox", []), dtype=np.float64)
+    if rbox.shape != (5,) or not np.all(np.isfinite(rbox)):
+        return problems + [f"{where}: rbox {a.get('rbox')} is not 5 finite numbers"]
+    cx, cy, w, h, angle = rbox
+    if not (w >= h > 0):
+        problems.append(f"{where}: rbox size {w} x {h} breaks w >= h > 0")
+    if not (-90.0 <= angle < 90.0):
+        problems.append(f"{where}: rbox angle {angle} is outside [-90, 90)")
+    if not (lo <= cx <= hi_x and lo <= cy <= hi_y):
+        problems.append(f"{where}: rbox centre ({cx}, {cy}) lies outside the image")
+    seg = a.get("segmentation")
+    if not (isinstance(seg, list) and len(seg) == 1 and len(seg[0]) >= 6 and len(seg[0]) % 2 == 0):
+        return problems + [f"{where}: segmentation is not one polygon of >= 3 points"]
+    poly = np.asarray(seg[0], dtype=np.float64).reshape(-1, 2)
+    if poly[:, 0].min() < lo or poly[:, 0].max() > hi_x or poly[:, 1].min() < lo or poly[:, 1].max() > hi_y:
+        problems.append(f"{where}: segmentation leaves the image")
+    x, y, bw, bh = a.get("bbox", [math.nan] * 4)
+    if not (bw > 0 and bh > 0 and abs(x - poly[:, 0].min()) <= TOL_PX and abs(y - poly[:, 1].min()) <= TOL_PX
+            and abs(x + bw - poly[:, 0].max()) <= 2 * TOL_PX and abs(y + bh - poly[:, 1].max()) <= 2 * TOL_PX):
+        problems.append(f"{where}: bbox {a.get('bbox')} is not the segmentation's bounding box")
+    if not (0 < a.get("area", 0) <= bw * bh + TOL_PX):
+        problems.append(f"{where}: area {a.get('area')} is not in (0, bbox area]")
+    if not (0.0 < a.get("visibility", -1) <= 1.0):
+        problems.append(f"{where}: visibility {a.get('visibility')} is not in (0, 1]")
+    if a.get("iscrowd") != 0 or not isinstance(a.get("object"), str) or not a["object"]:
+        problems.append(f"{where}: iscrowd must be 0 and object a mesh name")
+    return problems
+
+
+def validate(out: Path) -> Report:
+    """Check the dataset in ``out``; the report lists every problem found (none for a good dataset)."""
+    from pycocotools.coco import COCO
+
+    out = Path(out)
+    if not (out / "dataset.json").is_file():
+        raise UserError(f"{out} is not a finished synthgen dataset (no dataset.json); render it first")
+    report = Report()
+    for split in SPLITS:
+        path = out / "annotations" / f"instances_{split}.json"
+        if not path.is_file():
+            report.problems.append(f"{path} is missing")
+            continue
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # pycocotools prints progress
+                COCO(str(path))
+        except Exception as exc:  # noqa: BLE001 -- any failure to load is the finding
+            report.problems.append(f"pycocotools cannot load {path}: {exc!r}")
+            continue
+        doc = json.loads(path.read_text())
+        images = {im["id"]: im for im in doc["images"]}
+        if len(images) != len(doc["images"]):
+            report.problems.append(f"{path}: image ids are not unique")
+        if len({a["id"] for a in doc["annotations"]}) != len(doc["annotations"]):
+            report.problems.append(f"{path}: annotation ids are not unique")
+        for im in doc["images"]:
+            file = out / "images" / split / im["file_name"]
+            img = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                report.problems.append(f"{file} does not decode")
+            elif img.shape[:2] != (im["height"], im["width"]):
+                report.problems.append(f"{file} is {img.shape[1]}x{img.shape[0]}, labelled {im['width']}x{im['height']}")
+            if set(im.get("camera", {})) != {"fx", "fy", "cx", "cy"}:
+                report.problems.append(f"image {im['file_name']}: camera must hold fx, fy, cx, cy")
+        for a in doc["annotations"]:
+            im = images.get(a.get("image_id"))
+            if im is None:
+                report.problems.append(f"{path}: annotation {a.get('id')} names unknown image {a.get('image_id')}")
+                continue
+            report.problems.extend(_check_annotation(a, im))
+        report.images += len(doc["images"])
+        report.annotations += len(doc["annotations"])
+        report.splits[split] = {"images": len(doc["images"]), "annotations": len(doc["annotations"])}
+    return report

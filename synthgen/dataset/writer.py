@@ -1,0 +1,190 @@
+"""Writing a dataset: images and per-image label records, resumable and identical for any worker count.
+
+Image ``i`` is a pure function of the configuration and ``i`` (:meth:`ImageMaker.make`), so workers may
+take indices in any order. Each finished image leaves two files, written atomically: the image, then
+its record ``records/NNNNNN.json`` -- the record is the proof of completion. A killed run (``kill -9``
+included) is resumed by running the same command again: indices with a record are skipped, stale
+temporary files are removed, and the COCO files are assembled from the records at the end, so the
+result is byte-identical to an uninterrupted run.
+
+``OUT/.synthgen-render.json`` holds the fingerprint of the command that started the folder; a command
+with another fingerprint is refused (``--overwrite`` starts over).
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import multiprocessing
+import platform
+import shlex
+import shutil
+from collections import Counter
+from pathlib import Path
+
+from synthgen import __version__, atomic
+from synthgen.dataset import coco
+from synthgen.dataset.config import SPLITS, RenderConfig
+from synthgen.errors import UserError
+from synthgen.progress import progress
+
+RUN_FILE = ".synthgen-render.json"
+RECORDS = "records"
+
+
+def record_path(out: Path, index: int) -> Path:
+    return out / RECORDS / f"{index:06d}.json"
+
+
+def command_line(config: RenderConfig) -> str:
+    """The ``synthgen render`` command that makes ``config`` (used when called from Python)."""
+    fp = config.fingerprint()
+    args = ["synthgen", "render", "--meshes", str(config.meshes), "--backgrounds", str(config.backgrounds),
+            "--out", str(config.out), "-n", str(config.n), "--seed", str(config.seed),
+            "--workers", str(config.workers), "--camera", config.camera,
+            "--elevation", config.elevation, "--distance", config.distance, "--roll", config.roll,
+            "--objects-per-image", "{}:{}".format(*config.objects_per_image),
+            "--max-overlap", str(config.max_overlap), "--blend", config.blend,
+            "--appearance", config.appearance, "--image-format", config.image_format,
+            "--split", ":".join(f"{f:g}" for f in fp["split"]), "--min-visible", str(config.min_visible),
+            "--viewpoints", str(config.viewpoints),
+            "--sprite-cache", "on" if config.sprite_cache else "off"]
+    for flag, value in (("--width", config.width), ("--height", config.height), ("--fx", config.fx),
+                        ("--fy", config.fy)):
+        if value is not None:
+            args += [flag, str(value)]
+    if not config.augment:
+        args.append("--no-augment")
+    return shlex.join(args)
+
+
+def _prepare_out(config: RenderConfig, command: str, overwrite: bool) -> Path:
+    """Create or check OUT: resume the same command, refuse another, start over with ``overwrite``."""
+    out = config.out
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file: pass a folder for the dataset")
+    run_file = out / RUN_FILE
+    contents = list(out.iterdir()) if out.is_dir() else []
+    if contents:
+        if not run_file.is_file():
+            raise UserError(f"--out {out} is not empty and holds no synthgen dataset: choose an empty or new folder")
+        previous = json.loads(run_file.read_text())
+        if overwrite:
+            for p in contents:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        elif previous["fingerprint"] != config.fingerprint():
+            changed = sorted(k for k in config.fingerprint() if previous["fingerprint"].get(k) != config.fingerprint()[k])
+            raise UserError(f"--out {out} was rendered by a different command (it differs in {', '.join(changed)}): "
+                            f"re-run '{previous['command']}' to resume it, or add --overwrite to start over")
+    if not run_file.is_file():
+        try:
+            atomic.write_json(run_file, {"fingerprint": config.fingerprint(), "command": command})
+        except OSError as exc:
+            raise UserError(f"cannot write to --out {out}: {exc.strerror}; choose a writable folder") from None
+    return out
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    """Temporary files a killed run left behind (atomic writes are ``.NAME.*.tmp.EXT`` beside their target)."""
+    for folder in [out, out / RECORDS, out / "annotations", *(out / "images" / s for s in SPLITS)]:
+        if folder.is_dir():
+            for p in folder.glob(".*.tmp*"):
+                p.unlink(missing_ok=True)
+
+
+# One ImageMaker per worker process, built by the pool initializer (it holds sprites and backgrounds).
+_MAKER = None
+
+
+def _init_worker(config: RenderConfig, inputs, single_core: bool) -> None:
+    global _MAKER
+    from synthgen.dataset.pipeline import ImageMaker
+
+    if single_core:
+        import cv2
+
+        cv2.setNumThreads(1)  # one core per worker: the pool is the parallelism
+    _MAKER = ImageMaker(config, inputs)
+
+
+def _write_one(index: int) -> int:
+    """Make image ``index`` and write it, then its record; returns the index."""
+    image_bytes, record = _MAKER.make(index)
+    out = _MAKER.config.out
+    atomic.write_bytes(out / "images" / record["split"] / record["file_name"], image_bytes)
+    atomic.write_json(record_path(out, index), record, indent=None)
+    return index
+
+
+def _pending(config: RenderConfig) -> list[int]:
+    return [i for i in range(config.n) if not record_path(config.out, i).is_file()]
+
+
+def render(config: RenderConfig, command: str | None = None, overwrite: bool = False) -> dict:
+    """Render the dataset of ``config`` into ``config.out`` (resuming a previous run); return dataset.json."""
+    from synthgen.dataset.pipeline import ImageMaker
+
+    inputs = ImageMaker.check_inputs(config)  # meshes, backgrounds, sizes: fail before OUT is touched
+    command = command or command_line(config)
+    out = _prepare_out(config, command, overwrite)
+    _remove_stale_temporaries(out)
+    todo = _pending(config)
+    try:
+        if todo:
+            bar = progress(total=config.n, desc="render", unit="img")
+            bar.update(config.n - len(todo))
+            with bar:
+                if config.workers == 1:
+                    _init_worker(config, inputs, single_core=False)
+                    for index in todo:
+                        _write_one(index)
+                        bar.update()
+                else:
+                    ctx = multiprocessing.get_context("spawn")
+                    with ctx.Pool(config.workers, initializer=_init_worker,
+                                  initargs=(config, inputs, True)) as pool:
+                        for _ in pool.imap_unordered(_write_one, todo, chunksize=4):
+                            bar.update()
+        return _assemble(config)
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise UserError(f"disk full while writing {out}: free some space, then re-run the same command "
+                            "to resume (finished images are kept)") from None
+        if exc.errno in (errno.EACCES, errno.EROFS, errno.EPERM):
+            raise UserError(f"cannot write to {out}: {exc.strerror}; choose a writable --out") from None
+        raise
+
+
+def _assemble(config: RenderConfig) -> dict:
+    """Write ``annotations/instances_{split}.json`` and ``dataset.json`` from the per-image records."""
+    out = config.out
+    run = json.loads((out / RUN_FILE).read_text())
+    info = {"description": "synthgen synthetic dataset", "version": __version__,
+            "coordinates": "pixel centres: (0, 0) is the centre of the top-left pixel; rbox angle in degrees"}
+    per_class, per_object, per_split = Counter(), Counter(), {}
+    for split, indices in config.split_ranges.items():
+        records = [json.loads(record_path(out, i).read_text()) for i in indices]
+        doc = coco.assemble(records, info)
+        atomic.write_json(out / "annotations" / f"instances_{split}.json", doc, indent=None)
+        per_split[split] = {"images": len(doc["images"]), "annotations": len(doc["annotations"])}
+        per_class.update(a["shape"] for a in doc["annotations"])
+        per_object.update(a["object"] for a in doc["annotations"])
+    summary = {
+        "command": run["command"],
+        "seed": config.seed,
+        "config": config.fingerprint(),
+        "versions": _versions(),
+        "counts": {"images": config.n, "splits": per_split, "per_class": dict(sorted(per_class.items())),
+                   "per_object": dict(sorted(per_object.items()))},
+    }
+    atomic.write_json(out / "dataset.json", summary)
+    return summary
+
+
+def _versions() -> dict:
+    import cv2
+    import numpy
+    import pyrender
+
+    return {"synthgen": __version__, "python": platform.python_version(), "numpy": numpy.__version__,
+            "opencv": cv2.__version__, "pyrender": getattr(pyrender, "__version__", "unknown")}

@@ -1,0 +1,67 @@
+"""Intersection over union of single shapes (numpy): polygons, rotated rectangles, ellipses.
+
+For many pairs at once (NMS, evaluation, anchor matching) use the torch functions of
+:mod:`synthgen.geometry.iou_torch`; ``ellipse_iou`` is one pair of those in float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from synthgen.geometry.rbox import _signed_area, rbox_to_polygon
+
+
+def _clip_by_half_plane(poly, a, b):
+    """Sutherland-Hodgman step: the part of ``poly`` left of the directed line ``a -> b``."""
+    if len(poly) == 0:
+        return poly
+    d = b - a
+    side = d[0] * (poly[:, 1] - a[1]) - d[1] * (poly[:, 0] - a[0])
+    nxt = np.roll(poly, -1, axis=0)
+    side_nxt = np.roll(side, -1)
+    keep = side >= 0
+    cross = (side >= 0) != (side_nxt >= 0)
+    t = np.divide(side, side - side_nxt, out=np.zeros_like(side), where=cross)
+    hit = poly + t[:, None] * (nxt - poly)
+    out = np.stack([poly, hit], axis=1)[np.stack([keep, cross], axis=1)]
+    return out
+
+
+def polygon_iou(p, q):
+    """IoU of two simple polygons ``(N, 2)``, ``(M, 2)``, either orientation; ``q`` must be convex.
+
+    ``p`` is clipped by each edge of ``q`` in turn (Sutherland-Hodgman); exact up to rounding.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    origin = q.mean(axis=0)  # work near the shapes: keeps cancellation small far from (0, 0)
+    p, q = p - origin, q - origin
+    area_p, area_q = _signed_area(p), _signed_area(q)
+    if area_q < 0:
+        q = q[::-1]
+    inter = p
+    for a, b in zip(q, np.roll(q, -1, axis=0)):
+        inter = _clip_by_half_plane(inter, a, b)
+    inter_area = abs(_signed_area(inter)) if len(inter) >= 3 else 0.0
+    union = abs(area_p) + abs(area_q) - inter_area
+    return inter_area / union if union > 0 else 0.0
+
+
+def rbox_iou(a, b):
+    """IoU of two rotated rectangles ``[cx, cy, w, h, angle_deg]`` (exact polygon clipping)."""
+    return polygon_iou(rbox_to_polygon(a), rbox_to_polygon(b))
+
+
+def ellipse_iou(a, b, n=512):
+    """IoU of the two ellipses inscribed in rboxes ``a`` and ``b``: error below 1e-7 at ``n = 512``.
+
+    One ellipse is exact and the other an ``n``-gon of equal area (see
+    :func:`synthgen.geometry.iou_torch.ellipse_iou_pairwise`).
+    """
+    import torch
+
+    from synthgen.geometry.iou_torch import ellipse_iou_pairwise
+
+    a_t = torch.as_tensor(np.asarray(a, dtype=np.float64)).reshape(1, 5)
+    b_t = torch.as_tensor(np.asarray(b, dtype=np.float64)).reshape(1, 5)
+    return float(ellipse_iou_pairwise(a_t, b_t, n=n)[0])

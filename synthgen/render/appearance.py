@@ -1,0 +1,114 @@
+"""Material jitter: hue rotation of colours and textures, gloss, and procedural textures for meshes
+whose scan lost its texture -- so a detector trained on renders does not learn one can's exact paint."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import trimesh
+from PIL import Image
+
+from synthgen.scene import Appearance
+
+#: ``--appearance fixed``: the mesh as scanned.
+FIXED_APPEARANCE = Appearance()
+
+
+def sample_appearance(rng: np.random.Generator, hue: float = math.radians(30.0)) -> Appearance:
+    """Random jitter: hue rotated by up to ``hue`` radians either way, gloss uniform in [0, 1], and a
+    seed for the procedural texture used when a mesh's texture is missing."""
+    return Appearance(hue_shift=float(rng.uniform(-hue, hue)), gloss=float(rng.uniform(0.0, 1.0)),
+                      texture_seed=int(rng.integers(0, 2**31 - 1)))
+
+
+def rotate_hue(rgb: np.ndarray, angle: float) -> np.ndarray:
+    """Rotate the hue of uint8 RGB(A) colours (any leading shape) by ``angle`` radians; alpha is kept."""
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    if angle == 0.0:
+        return rgb.copy()
+    flat = np.ascontiguousarray(rgb.reshape(-1, 1, rgb.shape[-1])[:, :, :3])
+    hsv = cv2.cvtColor(flat, cv2.COLOR_RGB2HSV_FULL)  # hue in 0..255 for the full turn
+    shift = int(round(angle / (2 * math.pi) * 256.0))
+    hsv[:, :, 0] = ((hsv[:, :, 0].astype(np.int32) + shift) % 256).astype(np.uint8)
+    out = rgb.reshape(-1, 1, rgb.shape[-1]).copy()
+    out[:, :, :3] = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB_FULL)
+    return out.reshape(rgb.shape)
+
+
+def _rotate_factor(factor, angle: float) -> list[float]:
+    """A float RGBA colour factor (0..1) with its hue rotated."""
+    f = np.clip(np.asarray(factor, dtype=float), 0.0, 1.0)
+    rgb8 = np.round(f[:3] * 255.0).astype(np.uint8)
+    out = rotate_hue(rgb8, angle).astype(float) / 255.0
+    return [*out.tolist(), *(f[3:].tolist() or [1.0])]
+
+
+def procedural_colours(points: np.ndarray, seed: int) -> np.ndarray:
+    """RGBA uint8 colours of a random smooth pattern at ``points`` (mesh frame, metres).
+
+    A few random plane waves (bands along the axis, like a label, plus blotches) mapped through a random
+    two- or three-colour palette: cheap, seeded, and seam-free because it needs no UVs.
+    """
+    rng = np.random.default_rng([seed, 0x7E57])
+    size = float(np.ptp(points, axis=0).max()) or 1.0
+    field = np.zeros(len(points))
+    for k in range(int(rng.integers(2, 5))):
+        direction = rng.normal(size=3)
+        if k == 0:
+            direction = np.array([0.0, 0.0, 1.0])  # bands around the primitive axis
+        direction /= np.linalg.norm(direction)
+        frequency = 2 * math.pi / (size * rng.uniform(0.15, 0.8))
+        field += rng.uniform(0.3, 1.0) * np.sin(frequency * points @ direction + rng.uniform(0, 2 * math.pi))
+    t = 1.0 / (1.0 + np.exp(-3.0 * field / (np.abs(field).max() + 1e-12) * rng.uniform(1.0, 4.0)))
+    palette = rng.uniform(0.0, 255.0, size=(int(rng.integers(2, 4)), 3))
+    position = t * (len(palette) - 1)
+    lower = np.minimum(position.astype(int), len(palette) - 2)
+    frac = (position - lower)[:, None]
+    rgb = palette[lower] * (1 - frac) + palette[lower + 1] * frac
+    return np.column_stack([np.round(rgb), np.full(len(points), 255.0)]).astype(np.uint8)
+
+
+def styled_mesh(mesh: trimesh.Trimesh, appearance: Appearance, texture: str) -> trimesh.Trimesh:
+    """A copy of ``mesh`` with ``appearance`` applied to its colours (gloss is set on the GL material).
+
+    A mesh flagged ``texture: missing`` with a ``texture_seed`` gets procedural vertex colours on a copy
+    subdivided finely enough (edges <= 1/24 of its size) to carry the pattern.
+    """
+    if appearance.is_fixed:
+        return mesh
+    if texture == "missing" and appearance.texture_seed is not None:
+        max_edge = float(np.ptp(mesh.vertices, axis=0).max()) / 24.0
+        vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
+        out = trimesh.Trimesh(vertices, faces, process=False)
+        out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=procedural_colours(vertices,
+                                                                                      appearance.texture_seed))
+    else:
+        out = mesh.copy()
+    if appearance.hue_shift == 0.0:
+        return out
+    visual = out.visual
+    if visual.kind == "vertex":
+        visual.vertex_colors = rotate_hue(visual.vertex_colors, appearance.hue_shift)
+    elif visual.kind == "face":
+        visual.face_colors = rotate_hue(visual.face_colors, appearance.hue_shift)
+    elif visual.kind == "texture":
+        material = visual.material
+        if isinstance(material, trimesh.visual.material.PBRMaterial):
+            if material.baseColorTexture is not None:
+                material.baseColorTexture = _rotate_image(material.baseColorTexture, appearance.hue_shift)
+            if material.baseColorFactor is not None:
+                factor = np.asarray(material.baseColorFactor, dtype=float)
+                factor = factor / 255.0 if factor.max() > 1.0 else factor
+                material.baseColorFactor = _rotate_factor(factor, appearance.hue_shift)
+        elif isinstance(material, trimesh.visual.material.SimpleMaterial):
+            if material.image is not None:
+                material.image = _rotate_image(material.image, appearance.hue_shift)
+            material.diffuse = rotate_hue(material.diffuse, appearance.hue_shift)
+    return out
+
+
+def _rotate_image(image: Image.Image, angle: float) -> Image.Image:
+    array = np.asarray(image.convert("RGBA" if "A" in image.getbands() else "RGB"))
+    return Image.fromarray(rotate_hue(array, angle))

@@ -1,0 +1,188 @@
+"""The pyrender back-end: a :class:`~synthgen.scene.Scene` -> RGBA, depth and per-object masks.
+
+Pixels agree with :mod:`synthgen.geometry`'s OpenCV convention. OpenGL samples pixel ``i`` at ``i + 1/2``
+while OpenCV puts its centre at ``i``; pyrender's ``IntrinsicsCamera`` passes ``cx, cy`` straight into
+the GL projection, so the camera is given ``cx + 1/2, cy + 1/2`` and pixel ``(u, v)`` of the render is
+then sampled exactly at OpenCV's ``(u, v)`` (``tests/test_render.py`` measures it).
+
+Edges are anti-aliased by supersampling: the scene is rendered ``s x s`` finer (``s`` odd) and box
+filtered, so alpha is the pixel's coverage; depth and masks are the fine sample at each pixel's centre,
+i.e. exactly what an ``s = 1`` render samples. OSMesa reads back RGB only (``RenderFlags.RGBA`` gives
+three channels there), so coverage comes from the depth buffer, never from a colour channel.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Mapping
+
+import synthgen.gl  # noqa: F401  (selects OSMesa before pyrender imports PyOpenGL)
+
+import numpy as np
+import pyrender
+import trimesh
+from OpenGL import GL
+
+from synthgen.render.appearance import styled_mesh
+from synthgen.scene import Appearance, Camera, Scene
+
+#: OpenCV camera axes (x right, y down, z forward) -> OpenGL's (x right, y up, z backward).
+T_CV_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+Z_NEAR, Z_FAR = 0.01, 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class RenderAsset:
+    """A library object's canonical mesh (mesh frame, metres) and its ``texture`` flag from primitive.json."""
+
+    name: str
+    mesh: trimesh.Trimesh
+    texture: str = "none"
+
+
+@dataclass(frozen=True, eq=False)
+class Render:
+    """One rendered frame of a scene's camera."""
+
+    rgba: np.ndarray   # (H, W, 4) uint8, straight alpha = pixel coverage
+    depth: np.ndarray  # (H, W) float32, metres along the optical axis at pixel centres, 0 where empty
+    masks: np.ndarray  # (N, H, W) bool, object k of the scene visible at the pixel centre
+
+
+def prepare_asset(name: str, mesh: trimesh.Trimesh, texture: str = "none") -> RenderAsset:
+    """A render asset whose mesh is split along creases sharper than 30 deg, so that smooth shading
+    (interpolated vertex normals) keeps a can's rim and a box's edges sharp instead of rounding them."""
+    if mesh.visual.kind != "face":
+        mesh = trimesh.graph.smooth_shade(mesh, angle=np.radians(30.0))
+    return RenderAsset(name, mesh, texture)
+
+
+def _box_filter(fine: np.ndarray, s: int) -> np.ndarray:
+    h, w = fine.shape[0] // s, fine.shape[1] // s
+    return fine.reshape(h, s, w, s, *fine.shape[2:]).mean(axis=(1, 3))
+
+
+def _light_pose(direction_world) -> np.ndarray:
+    """A pose whose -z axis (pyrender's light direction) is ``direction_world``."""
+    z = -np.asarray(direction_world, dtype=float)
+    z /= np.linalg.norm(z)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    return T
+
+
+class Renderer:
+    """Renders scenes through one OSMesa context (one per process: see :func:`shared_renderer`).
+
+    The context's buffer only grows; a smaller frame is drawn into its corner through the GL viewport,
+    so sprites of every size share one context and the meshes uploaded to it.
+    """
+
+    def __init__(self, supersample: int = 3, mesh_cache_size: int = 32):
+        if supersample < 1 or supersample % 2 == 0:
+            raise ValueError(f"supersample must be an odd positive integer, got {supersample}")
+        self.supersample = supersample
+        self._gl: pyrender.OffscreenRenderer | None = None
+        self._meshes: OrderedDict = OrderedDict()
+        self._mesh_cache_size = mesh_cache_size
+
+    def render(self, scene: Scene, assets: Mapping[str, RenderAsset]) -> Render:
+        """Render ``scene`` (its camera's full image); ``assets`` maps each object name to its mesh."""
+        s = self.supersample
+        fine_camera = scene.camera.supersampled(s)
+        gl_scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=list(scene.lighting.ambient_rgb))
+        nodes = []
+        for obj in scene.objects:
+            if obj.name not in assets:
+                raise KeyError(f"scene object {obj.name!r} has no render asset")
+            nodes.append(gl_scene.add(self._gl_mesh(assets[obj.name], obj.appearance), pose=obj.T_world_obj))
+        for light in scene.lighting.lights:
+            gl_scene.add(pyrender.DirectionalLight(color=list(light.colour_rgb), intensity=light.intensity),
+                         pose=_light_pose(light.direction_world))
+        gl_scene.add(self._gl_camera(fine_camera), pose=fine_camera.T_world_cam @ T_CV_GL)
+
+        flags = pyrender.RenderFlags.SKIP_CULL_FACES
+        colour, depth_fine = self._draw(gl_scene, fine_camera.width, fine_camera.height, flags)
+        centre = (slice(s // 2, None, s), slice(s // 2, None, s))
+        covered = (depth_fine > 0).astype(np.float32)
+        alpha = _box_filter(covered, s)
+        premultiplied = _box_filter(colour.astype(np.float32) * covered[..., None], s)
+        rgb = np.where(alpha[..., None] > 0, premultiplied / np.maximum(alpha[..., None], 1e-6), 0.0)
+        rgba = np.concatenate([rgb, alpha[..., None] * 255.0], axis=-1)
+        rgba = np.clip(np.round(rgba), 0, 255).astype(np.uint8)
+        depth = np.ascontiguousarray(depth_fine[centre], dtype=np.float32)
+
+        if len(nodes) == 1:
+            masks = (depth > 0)[None]
+        else:
+            ids = {node: ((k + 1) & 255, (k + 1) >> 8, 0) for k, node in enumerate(nodes)}
+            seg, _ = self._draw(gl_scene, fine_camera.width, fine_camera.height,
+                                flags | pyrender.RenderFlags.SEG, ids)
+            seg = seg[centre].astype(np.int32)
+            index = seg[..., 0] + (seg[..., 1] << 8)
+            masks = np.stack([index == k + 1 for k in range(len(nodes))])
+        return Render(rgba=rgba, depth=depth, masks=masks)
+
+    @staticmethod
+    def _gl_camera(camera: Camera) -> pyrender.IntrinsicsCamera:
+        # +1/2: OpenCV pixel centres (see the module docstring).
+        return pyrender.IntrinsicsCamera(fx=camera.fx, fy=camera.fy, cx=camera.cx + 0.5, cy=camera.cy + 0.5,
+                                         znear=Z_NEAR, zfar=Z_FAR)
+
+    def _gl_mesh(self, asset: RenderAsset, appearance: Appearance) -> pyrender.Mesh:
+        """The pyrender mesh of ``asset`` with ``appearance`` (LRU-cached: styling and upload cost)."""
+        key = (asset.name, id(asset.mesh), appearance)
+        if key in self._meshes:
+            self._meshes.move_to_end(key)
+            return self._meshes[key][1]
+        mesh = pyrender.Mesh.from_trimesh(styled_mesh(asset.mesh, appearance, asset.texture),
+                                          smooth=asset.mesh.visual.kind != "face")
+        if appearance.gloss is not None:
+            for primitive in mesh.primitives:
+                primitive.material.roughnessFactor = 1.0 - 0.85 * appearance.gloss
+                primitive.material.metallicFactor = 0.4 * appearance.gloss
+        self._meshes[key] = (asset.mesh, mesh)  # holding the trimesh keeps id(asset.mesh) unique
+        while len(self._meshes) > self._mesh_cache_size:
+            self._meshes.popitem(last=False)
+        return mesh
+
+    def _draw(self, gl_scene: pyrender.Scene, width: int, height: int, flags, seg_node_map=None):
+        """Draw into the shared context: ``(colour (H, W, 3) uint8, depth (H, W) float32)``."""
+        gl = self._gl
+        if gl is None or width > gl.viewport_width or height > gl.viewport_height:
+            # Grow geometrically: re-creating the context (and re-uploading meshes) stays rare.
+            old = (gl.viewport_width, gl.viewport_height) if gl is not None else (512, 512)
+            size = (old[0] if width <= old[0] else max(width, 2 * old[0]),
+                    old[1] if height <= old[1] else max(height, 2 * old[1]))
+            if gl is not None:
+                gl.delete()
+            self._gl = gl = pyrender.OffscreenRenderer(*size)
+        if gl._platform.supports_framebuffers():  # EGL: pyrender resizes its framebuffer itself
+            gl.viewport_width, gl.viewport_height = width, height
+            return gl.render(gl_scene, flags, seg_node_map)
+        gl._platform.make_current()
+        try:
+            # Clear and draw only the corner in use, not the whole (larger) buffer.
+            GL.glEnable(GL.GL_SCISSOR_TEST)
+            GL.glScissor(0, 0, width, height)
+            gl._renderer.viewport_width, gl._renderer.viewport_height = width, height
+            gl._renderer.render(gl_scene, flags, seg_node_map)
+            depth = gl._renderer.read_depth_buf()
+            colour = gl._renderer.read_color_buf()
+        finally:
+            gl._platform.make_uncurrent()
+        return colour, depth
+
+
+_SHARED: dict[int, Renderer] = {}
+
+
+def shared_renderer(supersample: int = 3) -> Renderer:
+    """This process's renderer (one GL context per process and supersampling factor)."""
+    if supersample not in _SHARED:
+        _SHARED[supersample] = Renderer(supersample)
+    return _SHARED[supersample]

@@ -1,0 +1,261 @@
+"""Sprites: one object rendered from one viewpoint, cut to its alpha box, with its labels in sprite pixels.
+
+An object rests on the table (world z = 0) in one of its stable poses, centred on the origin; the
+camera looks at the centre of its primitive from the viewpoint. Only the window of the camera's frame
+that holds the object is rendered (a principal-point shift, :meth:`Camera.window`), so the sprite's
+pixels are exactly those of the full frame at ``crop_origin_px`` -- and an object larger than the
+frame is never truncated.
+
+:class:`SpriteCache` stores each sprite as a compressed npz keyed by everything that decides its
+pixels (object files, viewpoint, lighting, appearance, camera, stable pose, renderer settings), so
+thousands of composites reuse a few hundred renders.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from synthgen.atomic import atomic_path
+from synthgen.errors import UserError
+from synthgen.geometry import transform_conic
+from synthgen.meshes.library import load_library
+from synthgen.meshes.primitive import Primitive
+from synthgen.render.labels import FaceLabel, label_faces
+from synthgen.render.renderer import Z_NEAR, Renderer, RenderAsset, prepare_asset, shared_renderer
+from synthgen.render.viewpoints import Viewpoint
+from synthgen.scene import Appearance, Camera, Lighting, ObjectPose, Scene
+
+__all__ = ["FaceLabel", "Sprite", "SpriteCache", "load_sprite", "render_sprite", "resting_pose", "sample_stable_pose",
+           "save_sprite"]
+
+#: Bump when a change to rendering or labelling alters sprite contents: old cache entries then miss.
+SPRITE_FORMAT = 1
+CANVAS_MARGIN_PX = 2
+
+
+@dataclass(frozen=True, eq=False)
+class Sprite:
+    """One object's render cut to its alpha bounding box (+1 px), labels in sprite pixel coordinates."""
+
+    object: str
+    kind: str
+    rgba: np.ndarray                 # (H, W, 4) uint8, straight alpha
+    depth: np.ndarray                # (H, W) float32, metres along the optical axis, 0 where empty
+    faces: tuple[FaceLabel, ...]     # upward, front-facing faces only
+    distance_m: float                # camera-to-target distance of the render (scale reference)
+    K: np.ndarray                    # (3, 3) intrinsics of the full frame it was cut from
+    crop_origin_px: tuple[int, int]  # full-frame pixel of the sprite's pixel (0, 0)
+
+
+def resting_pose(primitive: Primitive, stable_pose: int = 0) -> np.ndarray:
+    """``T_world_obj`` of the object resting on the table in stable pose ``stable_pose``, centred on the origin."""
+    poses = primitive.stable_poses
+    if not 0 <= stable_pose < len(poses):
+        raise UserError(f"object {primitive.name!r} has {len(poses)} stable pose(s); pose {stable_pose} does not exist")
+    return np.asarray(poses[stable_pose]["T_rest_mesh"], dtype=np.float64)
+
+
+def sample_stable_pose(primitive: Primitive, rng: np.random.Generator) -> int:
+    """A stable pose index drawn with the poses' probabilities (how often a dropped object lands so)."""
+    p = np.array([pose.get("probability", 0.0) for pose in primitive.stable_poses], dtype=float)
+    if len(p) == 0:
+        raise UserError(f"object {primitive.name!r} has no stable poses in its primitive.json; re-import it")
+    p = p / p.sum() if p.sum() > 0 else np.full(len(p), 1.0 / len(p))
+    return int(rng.choice(len(p), p=p))
+
+
+def _target_world(primitive: Primitive, T_world_obj: np.ndarray) -> np.ndarray:
+    """The centre of the primitive (mesh frame origin is the centre of its base), in the world."""
+    centre_obj = np.array([0.0, 0.0, primitive.size_m[2] / 2.0, 1.0])
+    return (T_world_obj @ centre_obj)[:3]
+
+
+def _shift_label(label: FaceLabel, dx: int, dy: int, height: int, width: int) -> FaceLabel:
+    """The label of a crop whose pixel (0, 0) is pixel (dx, dy) of the label's image."""
+    rbox = label.rbox.copy()
+    rbox[:2] -= (dx, dy)
+    conic = None
+    if label.conic is not None:
+        conic = transform_conic(label.conic, np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]]))
+    return FaceLabel(label.name, label.shape, rbox, label.polygon_px - (dx, dy), conic,
+                     label.visible[dy:dy + height, dx:dx + width].copy(), label.area_px)
+
+
+def render_sprite(asset: RenderAsset, primitive: Primitive, camera: Camera, viewpoint: Viewpoint,
+                  lighting: Lighting, appearance: Appearance, stable_pose: int = 0,
+                  renderer: Renderer | None = None) -> Sprite:
+    """Render ``asset`` resting in ``stable_pose`` seen from ``viewpoint`` by ``camera`` (intrinsics; its
+    pose is ignored) and cut the sprite out, labels included."""
+    renderer = renderer or shared_renderer()
+    T_world_obj = resting_pose(primitive, stable_pose)
+    frame = camera.posed(viewpoint.T_world_cam(_target_world(primitive, T_world_obj)))
+
+    # The window of the frame that holds the object: its projected vertices plus a margin.
+    T_cam_obj = frame.T_cam_world @ T_world_obj
+    pts_cam = asset.mesh.vertices @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+    if pts_cam[:, 2].min() <= Z_NEAR:
+        raise UserError(f"object {asset.name!r} reaches behind the camera at distance {viewpoint.distance:.3g} m; "
+                        "raise the minimum --distance")
+    uv = pts_cam[:, :2] / pts_cam[:, 2:3] * [frame.fx, frame.fy] + [frame.cx, frame.cy]
+    x0, y0 = np.floor(uv.min(axis=0)).astype(int) - CANVAS_MARGIN_PX
+    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + CANVAS_MARGIN_PX + 1
+    window = frame.window(int(x0), int(y0), int(x1 - x0), int(y1 - y0))
+
+    scene = Scene(window, (ObjectPose(asset.name, T_world_obj, appearance),), lighting)
+    render = renderer.render(scene, {asset.name: asset})
+    labels = label_faces(primitive, T_world_obj, window, render.depth)
+
+    rows = np.flatnonzero(render.rgba[..., 3].any(axis=1))
+    cols = np.flatnonzero(render.rgba[..., 3].any(axis=0))
+    if len(rows) == 0:
+        raise UserError(f"object {asset.name!r} rendered empty from {viewpoint}; is its mesh degenerate?")
+    top, left = max(rows[0] - 1, 0), max(cols[0] - 1, 0)
+    bottom, right = min(rows[-1] + 2, window.height), min(cols[-1] + 2, window.width)
+    h, w = bottom - top, right - left
+    return Sprite(
+        object=asset.name, kind=primitive.kind,
+        rgba=render.rgba[top:bottom, left:right].copy(), depth=render.depth[top:bottom, left:right].copy(),
+        faces=tuple(_shift_label(label, int(left), int(top), h, w) for label in labels),
+        distance_m=float(viewpoint.distance), K=np.array(camera.K),
+        crop_origin_px=(int(x0 + left), int(y0 + top)),
+    )
+
+
+# ----------------------------------------------------------------------------------------------- cache
+
+def _sprite_arrays(sprite: Sprite) -> dict[str, np.ndarray]:
+    meta = {"object": sprite.object, "kind": sprite.kind, "distance_m": sprite.distance_m,
+            "crop_origin_px": list(sprite.crop_origin_px),
+            "faces": [{"name": f.name, "shape": f.shape, "area_px": f.area_px} for f in sprite.faces]}
+    arrays = {"meta": np.array(json.dumps(meta)), "rgba": sprite.rgba, "depth": sprite.depth, "K": sprite.K}
+    for i, f in enumerate(sprite.faces):
+        arrays[f"face{i}_rbox"] = f.rbox
+        arrays[f"face{i}_polygon_px"] = f.polygon_px
+        arrays[f"face{i}_visible"] = f.visible
+        if f.conic is not None:
+            arrays[f"face{i}_conic"] = f.conic
+    return arrays
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _sprite_from_arrays(data) -> Sprite:
+    meta = json.loads(str(data["meta"]))
+    faces = tuple(
+        FaceLabel(f["name"], f["shape"], _read_only(data[f"face{i}_rbox"]), _read_only(data[f"face{i}_polygon_px"]),
+                  _read_only(data[f"face{i}_conic"]) if f"face{i}_conic" in data else None,
+                  _read_only(data[f"face{i}_visible"]), float(f["area_px"]))
+        for i, f in enumerate(meta["faces"]))
+    return Sprite(meta["object"], meta["kind"], _read_only(data["rgba"]), _read_only(data["depth"]), faces,
+                  float(meta["distance_m"]), _read_only(data["K"]), tuple(meta["crop_origin_px"]))
+
+
+def save_sprite(sprite: Sprite, path: str | Path) -> None:
+    """Write ``sprite`` to ``path`` (compressed npz) atomically."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **_sprite_arrays(sprite))
+
+
+def load_sprite(path: str | Path) -> Sprite:
+    """Read a sprite written by :func:`save_sprite` (arrays read-only)."""
+    with np.load(path, allow_pickle=False) as data:
+        return _sprite_from_arrays({k: data[k] for k in data.files})
+
+
+def _hash_bytes(*parts: bytes) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(hashlib.sha256(p).digest())
+    return h.hexdigest()
+
+
+class SpriteCache:
+    """Sprites of a mesh library seen by one camera, rendered on a miss and stored under ``root``.
+
+    ``get`` is deterministic: the same arguments give the same arrays whether rendered now or read
+    back. Keys hash the object's mesh and primitive.json bytes, so editing the library invalidates its
+    sprites. Recently used sprites are also kept in memory (``memory_items``).
+    """
+
+    def __init__(self, root: str | Path, meshes_dir: str | Path, camera: Camera, supersample: int = 3,
+                 memory_items: int = 256):
+        self.root = Path(root)
+        self.camera = camera
+        self.supersample = supersample
+        self.entries = {entry.name: entry for entry in load_library(meshes_dir)}
+        self._assets: dict[str, RenderAsset] = {}
+        self._digests: dict[str, str] = {}
+        self._memory: OrderedDict[str, Sprite] = OrderedDict()
+        self._memory_items = memory_items
+        self.hits = self.misses = 0
+
+    def _entry(self, name: str):
+        if name not in self.entries:
+            raise UserError(f"object {name!r} is not in the mesh library "
+                            f"(it has: {', '.join(sorted(self.entries)) or 'nothing'})")
+        return self.entries[name]
+
+    def _digest(self, name: str) -> str:
+        """A hash of the object's mesh and primitive.json bytes (read once)."""
+        if name not in self._digests:
+            entry = self._entry(name)
+            self._digests[name] = _hash_bytes(Path(entry.mesh_path).read_bytes(),
+                                              (Path(entry.path) / "primitive.json").read_bytes())
+        return self._digests[name]
+
+    def _asset(self, name: str) -> RenderAsset:
+        """The object's render asset (loaded on its first miss)."""
+        if name not in self._assets:
+            entry = self._entry(name)
+            self._assets[name] = prepare_asset(name, entry.load_mesh(), entry.primitive.texture)
+        return self._assets[name]
+
+    def key(self, object_name: str, viewpoint: Viewpoint, lighting: Lighting, appearance: Appearance,
+            stable_pose: int = 0) -> str:
+        """The cache key: a hash of everything that decides the sprite's contents."""
+        record = {"format": SPRITE_FORMAT, "object": object_name, "files": self._digest(object_name),
+                  "viewpoint": viewpoint.to_json(), "lighting": lighting.to_json(),
+                  "appearance": appearance.to_json(), "stable_pose": stable_pose,
+                  "camera": {"K": self.camera.K.tolist(), "width": self.camera.width, "height": self.camera.height},
+                  "supersample": self.supersample}
+        return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+
+    def path(self, object_name: str, key: str) -> Path:
+        return self.root / object_name / f"{key}.npz"
+
+    def get(self, object_name: str, viewpoint: Viewpoint, lighting: Lighting, appearance: Appearance,
+            stable_pose: int = 0) -> Sprite:
+        """The sprite of ``object_name`` resting in ``stable_pose`` from ``viewpoint``: cached or rendered."""
+        key = self.key(object_name, viewpoint, lighting, appearance, stable_pose)
+        if key in self._memory:
+            self._memory.move_to_end(key)
+            self.hits += 1
+            return self._memory[key]
+        path = self.path(object_name, key)
+        sprite = None
+        if path.is_file():
+            try:
+                sprite = load_sprite(path)
+                self.hits += 1
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+                sprite = None  # unreadable entry: render it again and replace it
+        if sprite is None:
+            sprite = render_sprite(self._asset(object_name), self.entries[object_name].primitive, self.camera,
+                                   viewpoint, lighting, appearance, stable_pose, shared_renderer(self.supersample))
+            save_sprite(sprite, path)
+            sprite = load_sprite(path)  # identical to what a later hit returns, read-only
+            self.misses += 1
+        self._memory[key] = sprite
+        while len(self._memory) > self._memory_items:
+            self._memory.popitem(last=False)
+        return sprite

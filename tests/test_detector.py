@@ -1,0 +1,340 @@
+"""Detector unit tests: network shapes, anchors, loss, augmentation, metrics, NMS use, classical baseline.
+
+``make_toy_dataset`` writes a real COCO-rotated dataset (INTERFACES §4) of filled ellipses and
+rectangles drawn with OpenCV on noise: real images with exact labels, independent of the renderer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from detector.anchors import fit_anchors, kmeans_sizes, wh_iou
+from detector.data import Augmentation, RboxDataset, collate, load_split, prepare
+from detector.detect import Detection
+from detector.evaluate import average_precision, compute_metrics
+from detector.loss import angle_term, build_targets, detection_loss
+from detector.model import PRESETS, RotatedDetector, decode, preset_config
+from synthgen.errors import UserError
+from synthgen.geometry import angle_diff_deg, rbox_to_polygon
+
+torch.set_num_threads(1)
+
+
+def draw_shape(image: np.ndarray, shape: str, rbox, colour) -> None:
+    """Fill one labelled shape into ``image`` exactly as its rbox describes it."""
+    cx, cy, w, h, a = (float(v) for v in rbox)
+    if shape == "ellipse":
+        cv2.ellipse(image, ((cx, cy), (w, h), a), colour, -1, cv2.LINE_AA)
+    else:
+        cv2.fillPoly(image, [np.round(rbox_to_polygon(np.array(rbox)) * 16).astype(np.int32)], colour,
+                     cv2.LINE_AA, shift=4)
+
+
+def toy_image(rng: np.random.Generator, width: int, height: int, n_max: int = 3, size=(18, 44)):
+    """A noise background with 1..n_max non-overlapping filled shapes; returns (image, labels)."""
+    base = rng.integers(40, 200, 3)
+    noise = cv2.GaussianBlur(rng.normal(0, 40, (height, width, 3)), (0, 0), 2)
+    image = np.clip(base + noise, 0, 255).astype(np.uint8)
+    labels, masks = [], np.zeros((height, width), np.uint8)
+    for _ in range(50):
+        if len(labels) >= rng.integers(1, n_max + 1):
+            break
+        shape = ["ellipse", "rectangle"][int(rng.integers(2))]
+        w = rng.uniform(*size)
+        h = w * rng.uniform(0.45, 0.85)
+        a = rng.uniform(-90, 90)
+        cx, cy = rng.uniform(w / 2 + 2, width - w / 2 - 2), rng.uniform(w / 2 + 2, height - w / 2 - 2)
+        m = np.zeros_like(masks)
+        draw_shape(m, shape, [cx, cy, w, h, a], 1)
+        if (m & masks).any():
+            continue
+        masks |= m
+        colour = tuple(int(c) for c in (base + rng.choice([-1, 1], 3) * rng.integers(60, 90, 3)) % 256)
+        draw_shape(image, shape, [cx, cy, w, h, a], colour)
+        labels.append((shape, [cx, cy, w, h, a]))
+    return image, labels
+
+
+def make_toy_dataset(root: Path, counts: dict[str, int], seed: int = 0, width: int = 128, height: int = 96,
+                     **shape_kw) -> Path:
+    """A COCO-rotated dataset of toy images under ``root``: ``counts`` maps split -> number of images."""
+    from synthgen.geometry import normalize_rbox
+
+    cats = [{"id": 1, "name": "ellipse"}, {"id": 2, "name": "rectangle"}]
+    ann_id = 0
+    for s, (split, n) in enumerate(counts.items()):
+        (root / "images" / split).mkdir(parents=True, exist_ok=True)
+        images, anns = [], []
+        for i in range(n):
+            image, labels = toy_image(np.random.default_rng([seed, s, i]), width, height, **shape_kw)
+            name = f"{i:06d}.png"
+            cv2.imwrite(str(root / "images" / split / name), image)
+            images.append({"id": i, "file_name": name, "width": width, "height": height,
+                           "camera": {"fx": 100.0, "fy": 100.0, "cx": width / 2, "cy": height / 2}})
+            for shape, rbox in labels:
+                rbox = normalize_rbox(np.array(rbox)).tolist()
+                poly = rbox_to_polygon(np.array(rbox))
+                x0, y0 = poly.min(axis=0)
+                x1, y1 = poly.max(axis=0)
+                ann_id += 1
+                anns.append({"id": ann_id, "image_id": i, "category_id": 1 if shape == "ellipse" else 2,
+                             "bbox": [x0, y0, x1 - x0, y1 - y0], "area": rbox[2] * rbox[3], "iscrowd": 0,
+                             "segmentation": [poly.ravel().tolist()], "rbox": rbox, "shape": shape,
+                             "object": "toy", "visibility": 1.0})
+        (root / "annotations").mkdir(parents=True, exist_ok=True)
+        (root / "annotations" / f"instances_{split}.json").write_text(
+            json.dumps({"images": images, "annotations": anns, "categories": cats}))
+    return root
+
+
+# --- network -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("preset,size", [("cpu", 128), ("paper", 64)])
+def test_module_output_shapes(preset, size):
+    config = preset_config(preset, size)
+    model = RotatedDetector(config, torch.ones(config.num_anchors, 3)).eval()
+    x = torch.rand(2, 3, size, size)
+    with torch.no_grad():
+        ys = model.backbone(x)
+        assert [y.shape[-1] for y in ys] == [size // 8, size // 16, size // 32]
+        assert [y.shape[1] for y in ys] == list(model.backbone.out_channels)
+        fms = model.ifpf(ys)
+        assert [tuple(f.shape[1:]) for f in fms] == [(config.neck, size // s, size // s) for s in (8, 16, 32)]
+        assert model.inception(fms[1]).shape == fms[1].shape
+        raw = model(x)
+    assert raw.shape == (2, size // 16, size // 16, config.num_anchors, 6 + config.num_classes)
+
+
+def test_paper_preset_is_full_darknet53():
+    config = PRESETS["paper"]
+    assert (config.width, config.depth, config.img) == (1.0, (1, 2, 8, 8, 4), 416)
+    model = RotatedDetector(config, torch.ones(config.num_anchors, 3))
+    assert model.backbone.out_channels == (256, 512, 1024)
+    backbone_params = sum(p.numel() for p in model.backbone.parameters())
+    assert 40e6 < backbone_params < 41e6  # Darknet-53 without its classifier: 40.6 M
+
+
+def test_decode_of_zero_outputs_is_the_anchor_at_the_cell_centre():
+    anchors = torch.tensor([[40.0, 20.0, 30.0], [10.0, 10.0, -60.0]])
+    raw = torch.zeros(1, 2, 3, 2, 8)
+    rboxes, obj, cls = decode(raw, anchors)
+    assert torch.allclose(rboxes[0, 1, 2, 0], torch.tensor([2.5 * 16, 1.5 * 16, 40.0, 20.0, 30.0]))
+    assert torch.allclose(rboxes[0, 0, 0, 1], torch.tensor([8.0, 8.0, 10.0, 10.0, -60.0]))
+    assert torch.allclose(obj, torch.full_like(obj, 0.5)) and cls.shape == (1, 2, 3, 2, 2)
+
+
+def test_bad_preset_and_size_are_user_errors():
+    with pytest.raises(UserError, match="preset"):
+        preset_config("huge")
+    with pytest.raises(UserError, match="multiple of 32"):
+        preset_config("cpu", 100)
+
+
+# --- anchors -------------------------------------------------------------------------------------
+
+def test_kmeans_recovers_planted_clusters():
+    rng = np.random.default_rng(3)
+    planted = np.array([[12.0, 6.0], [40.0, 30.0], [110.0, 45.0]])
+    wh = np.concatenate([c * rng.normal(1.0, 0.03, (200, 2)) for c in planted])
+    sizes = kmeans_sizes(wh, 3, np.random.default_rng(0))
+    assert np.allclose(sizes, planted, rtol=0.05)
+    assert wh_iou(wh, sizes).max(axis=1).mean() > 0.9
+
+
+def test_fit_anchors_crosses_sizes_with_orientations():
+    rng = np.random.default_rng(0)
+    wh = np.concatenate([[20, 40] * rng.normal(1, 0.02, (50, 2)), [60, 30] * rng.normal(1, 0.02, (50, 2))])
+    table = fit_anchors(wh, 2, (-90, -45, 0, 45), np.random.default_rng(1))
+    assert table.shape == (8, 3)
+    assert np.all(table[:, 0] >= table[:, 1])  # normalised: w >= h
+    assert np.allclose(table[:4, 2], [-90, -45, 0, 45]) and np.allclose(table[4:, 2], [-90, -45, 0, 45])
+    assert np.allclose(table[0, :2], [40, 20], rtol=0.05) and np.allclose(table[4, :2], [60, 30], rtol=0.05)
+
+
+# --- loss ----------------------------------------------------------------------------------------
+
+ANCHORS = torch.tensor([[32.0, 30.0, a] for a in (-90.0, -45.0, 0.0, 45.0)] + [[60.0, 20.0, a] for a in
+                                                                                  (-90.0, -45.0, 0.0, 45.0)])
+
+
+def _label(cls, w, h, angle, cx=40.0, cy=40.0):
+    return torch.tensor([[0.0, cls, cx, cy, w, h, angle]])
+
+
+def test_periodic_angle_term_is_smooth_across_the_90_degree_boundary():
+    # Offsets of +89 and -89 deg from the anchor describe boxes 2 deg apart.
+    tg = build_targets(_label(1, 60.0, 20.0, 0.0), ANCHORS, (5, 5), "periodic")
+    tg = dataclasses.replace(tg, dangle_deg=torch.tensor([-89.0]))
+    pred = torch.deg2rad(torch.tensor([89.0]))
+    two_degrees = float(np.radians(2.0)) ** 2
+    assert float(angle_term(pred, tg, "periodic")) == pytest.approx(two_degrees, rel=1e-3)
+    assert float(angle_term(pred, tg, "paper")) > 1.0  # the paper's BCE sees a 178 deg error
+
+
+def test_periodic_targets_follow_the_box_not_its_label():
+    # Two near-identical near-squares whose normalised labels differ by 90 deg (h overtakes w).
+    a, b = _label(1, 30.0, 29.9, 44.0), _label(1, 30.0, 29.9, -46.0)
+    for x in (a, b):
+        tg = build_targets(x, ANCHORS, (5, 5), "periodic")
+        assert abs(float(tg.dangle_deg)) <= 45 and int(tg.angle_k) == 4
+        # a quarter turn of a square is the same square: no periodic loss, a large paper loss
+        quarter = torch.deg2rad(tg.dangle_deg + 90.0)
+        assert float(angle_term(quarter, tg, "periodic")) < 1e-10
+        assert float(angle_term(quarter, tg, "paper")) > 0.5
+    # an elongated rectangle whose anchor lies a quarter turn from its label: w and h swap
+    anchor = torch.tensor([[32.0, 30.0, 89.0]])
+    tg = build_targets(_label(1, 40.0, 30.0, 0.0), anchor, (5, 5), "periodic")
+    assert float(tg.dangle_deg) == pytest.approx(1.0) and torch.allclose(tg.wh_cells, torch.tensor([[30, 40]]) / 16)
+    tg = build_targets(_label(1, 40.0, 30.0, 0.0), anchor, (5, 5), "paper")
+    assert float(tg.dangle_deg) == pytest.approx(-89.0) and torch.allclose(tg.wh_cells, torch.tensor([[40, 30]]) / 16)
+
+
+def test_periodic_angle_term_ignores_circle_angles_and_square_quarter_turns():
+    circle = build_targets(_label(0, 30.0, 29.9, 10.0), ANCHORS, (5, 5), "periodic")
+    square = build_targets(_label(1, 30.0, 29.9, 10.0), ANCHORS, (5, 5), "periodic")
+    rect = build_targets(_label(1, 60.0, 20.0, 10.0), ANCHORS, (5, 5), "periodic")
+    off = torch.deg2rad(circle.dangle_deg) + torch.deg2rad(torch.tensor([37.0]))
+    assert float(angle_term(off, circle, "periodic")) == 0.0
+    assert float(angle_term(off, circle, "paper")) > float(angle_term(torch.deg2rad(circle.dangle_deg), circle, "paper"))
+    quarter = torch.deg2rad(square.dangle_deg + 90.0)
+    assert float(angle_term(quarter, square, "periodic")) < 1e-10
+    half = torch.deg2rad(rect.dangle_deg + 180.0)
+    assert float(angle_term(half, rect, "periodic")) < 1e-10
+    assert float(angle_term(torch.deg2rad(rect.dangle_deg + 90.0), rect, "periodic")) > 0.2
+
+
+@pytest.mark.parametrize("mode", ["paper", "periodic"])
+def test_loss_gradient_vanishes_on_the_encoded_target(mode):
+    """Raw outputs that encode a label exactly are a stationary point of the box terms."""
+    label = _label(1, 50.0, 22.0, 33.0, cx=41.0, cy=27.0)
+    tg = build_targets(label, ANCHORS, (5, 5), mode)
+    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8)
+    b, gy, gx, a = int(tg.b), int(tg.gy), int(tg.gx), int(tg.a)
+    anchor = ANCHORS[a]
+    raw[b, gy, gx, a, 0:2] = torch.logit(tg.offset_xy[0])
+    raw[b, gy, gx, a, 2:4] = torch.log(tg.wh_cells[0] * 16 / anchor[:2])
+    raw[b, gy, gx, a, 4] = torch.tan(torch.deg2rad(tg.dangle_deg[0]))
+    raw.requires_grad_(True)
+    loss, terms = detection_loss(raw, label, ANCHORS, mode)
+    loss.backward()
+    assert torch.allclose(raw.grad[b, gy, gx, a, 0:5], torch.zeros(5), atol=1e-5)
+    assert terms["size"] < 1e-10 and terms["angle"] < 2e-5 + (1.0 if mode == "paper" else 0.0)
+    rboxes, _, _ = decode(raw.detach(), ANCHORS)
+    from synthgen.geometry import normalize_rbox
+    assert np.allclose(normalize_rbox(rboxes[b, gy, gx, a].double().numpy()), label[0, 2:].numpy(), atol=1e-3)
+
+
+# --- evaluation ----------------------------------------------------------------------------------
+
+def _gt(*rows):
+    return np.array(rows, dtype=np.float64).reshape(-1, 6)
+
+
+def test_average_precision_all_point_by_hand():
+    # TP, FP, TP over 4 ground truths: precision envelope 1 on [0, .25], 2/3 on (.25, .5]
+    ap, precision, recall = average_precision(np.array([1, 0, 1]), 4)
+    assert ap == pytest.approx(0.25 + 0.25 * 2 / 3)
+    assert np.allclose(recall, [0.25, 0.25, 0.5]) and np.allclose(precision, [1, 0.5, 2 / 3])
+
+
+def test_map_of_perfect_predictions_is_one():
+    gts = [_gt([0, 30, 40, 30, 20, 10], [1, 80, 50, 40, 15, -30]), _gt([1, 60, 60, 25, 25, 5])]
+    preds = [[Detection("ellipse" if g[0] == 0 else "rectangle", g[1:].copy(), 0.9) for g in image] for image in gts]
+    metrics, curves = compute_metrics(preds, gts)
+    assert metrics["mAP@0.5"] == 1.0 and metrics["mAP@0.5:0.95"] == pytest.approx(1.0)
+    assert metrics["centre_error_px"] == 0.0 and metrics["angle_error_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert metrics["per_class"]["rectangle"]["n_gt"] == 2 and np.allclose(curves["ellipse"][0], [1.0])
+
+
+def test_map_with_known_misses_and_localisation_errors():
+    # Ellipses: 4 ground truths; detections TP (0.9), FP far away (0.8), TP (0.7); two missed.
+    e = [[0, 20, 20, 20, 10, 0], [0, 60, 20, 20, 10, 30], [0, 20, 60, 20, 10, 60], [0, 60, 60, 20, 10, -60]]
+    gts = [_gt(*e[:2]), _gt(*e[2:])]
+    preds = [[Detection("ellipse", np.array(e[0][1:], float), 0.9), Detection("ellipse", np.array([200, 200, 20, 10, 0.0]), 0.8)],
+             [Detection("ellipse", np.array(e[2][1:], float), 0.7)]]
+    # Rectangle: one ground truth, one detection shifted along its long side so that IoU = 0.72
+    # (a true positive at thresholds 0.50..0.70, 5 of 10) and turned by 0: angle error 0.
+    w = 40.0
+    dx = w * (1 - 0.72) / (1 + 0.72)
+    gts[0] = np.vstack([gts[0], _gt([1, 100, 100, w, 20, 0])])
+    preds[0].append(Detection("rectangle", np.array([100 + dx, 100, w, 20, 0.0]), 0.6))
+    metrics, _ = compute_metrics(preds, gts)
+    ellipse, rect = metrics["per_class"]["ellipse"], metrics["per_class"]["rectangle"]
+    assert ellipse["AP@0.5"] == pytest.approx(0.25 + 0.25 * 2 / 3)
+    assert rect["AP@0.5"] == 1.0 and rect["AP@0.5:0.95"] == pytest.approx(0.5)
+    assert rect["centre_error_px"] == pytest.approx(dx)
+    assert metrics["mAP@0.5"] == pytest.approx((0.25 + 0.25 * 2 / 3 + 1.0) / 2)
+
+
+def test_angle_error_respects_symmetry_and_skips_circles():
+    gts = [_gt([0, 30, 30, 20, 20, 0], [1, 80, 80, 30, 30, 10], [1, 150, 150, 40, 20, 89])]
+    preds = [[Detection("ellipse", np.array([30, 30, 20, 20, 45.0]), 0.9),      # circle: angle meaningless
+              Detection("rectangle", np.array([80, 80, 30, 30, -78.0]), 0.9),   # square: 88 deg = -2 mod 90
+              Detection("rectangle", np.array([150, 150, 40, 20, -87.0]), 0.9)]]  # 4 deg across the boundary
+    metrics, _ = compute_metrics(preds, gts)
+    assert metrics["per_class"]["ellipse"]["angle_error_deg"] is None
+    assert metrics["angle_error_deg"] == pytest.approx((2 + 4) / 2)
+
+
+# --- data ----------------------------------------------------------------------------------------
+
+def test_augmentation_moves_labels_with_the_image(tmp_path):
+    rng = np.random.default_rng(7)
+    _, labels = toy_image(rng, 160, 120, n_max=3)
+    table = np.array([[0 if s == "ellipse" else 1, *r] for s, r in labels], float)
+    mask = np.zeros((120, 160, 3), np.uint8)
+    for s, r in labels:
+        draw_shape(mask, s, r, (255, 255, 255))
+    turns = set()
+    for seed in range(12):
+        canvas, moved, A = prepare(mask, table, 128, np.random.default_rng(seed), Augmentation())
+        turns.add(tuple(np.sign(np.round(A[:, :2].ravel(), 6))))
+        drawn = np.zeros((128, 128), np.uint8)
+        for row in moved:
+            draw_shape(drawn, "ellipse" if row[0] == 0 else "rectangle", row[1:], 1)
+        seen = canvas[..., 0] > 150  # white shapes survive HSV gains; grey padding (114) does not
+        iou = (seen & (drawn > 0)).sum() / (seen | (drawn > 0)).sum()
+        assert iou > 0.93, (seed, iou)
+        corners = rbox_to_polygon(moved[:, 1:]).reshape(-1, 2)
+        assert corners.min() >= -0.5 and corners.max() <= 127.5  # never pushed out of the canvas
+    assert len(turns) >= 4  # flips and quarter turns were exercised
+
+
+def test_dataset_reads_coco_rotated_and_letterboxes(tmp_path):
+    root = make_toy_dataset(tmp_path / "toy", {"train": 3}, width=160, height=120)
+    records = load_split(root, "train")
+    assert len(records) == 3 and all(r.labels.shape[1] == 6 for r in records)
+    ds = RboxDataset(records, 128)
+    images, labels = collate([ds[0], ds[1]])
+    assert images.shape == (2, 3, 128, 128) and images.dtype == torch.uint8
+    assert labels.shape == (len(records[0].labels) + len(records[1].labels), 7)
+    first = labels[labels[:, 0] == 0]
+    # pixel centres: (79.5, 59.5), the image centre, lands on (63.5, 63.5), the canvas centre
+    expected = records[0].labels[:, 1:5] * 0.8 + [63.5 - 0.8 * 79.5, 63.5 - 0.8 * 59.5, 0, 0]
+    assert np.allclose(first[:, 2:6].numpy(), expected, atol=1e-4)
+    with pytest.raises(UserError, match="instances_test.json"):
+        load_split(root, "test")
+
+
+# --- classical baseline --------------------------------------------------------------------------
+
+def test_classical_baseline_finds_clean_drawn_shapes(tmp_path):
+    from detector.classical import ClassicalDetector
+
+    rng = np.random.default_rng(11)
+    det = ClassicalDetector()
+    preds, gts = [], []
+    for _ in range(6):
+        image, labels = toy_image(rng, 320, 240, n_max=3, size=(40, 90))
+        image = cv2.GaussianBlur(image, (0, 0), 0.8)
+        preds.append(det.detect(image))
+        gts.append(_gt(*[[0 if s == "ellipse" else 1, *r] for s, r in labels]))
+    metrics, _ = compute_metrics(preds, gts)
+    assert metrics["mAP@0.5"] > 0.8, metrics

@@ -1,0 +1,142 @@
+"""Detector end to end: the cpu preset overfits 8 rendered images; checkpoints round-trip into
+``detect`` and ``eval``; ``--resume`` continues exactly; the CLI's errors are one line, exit 2."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from detector.detect import PINK, YELLOW, detect, load, load_checkpoint
+from detector.evaluate import evaluate
+from detector.train import train
+from synthgen.cli import main
+from test_detector import make_toy_dataset
+
+torch.set_num_threads(1)
+EVAL_KEYS = {"mAP@0.5", "mAP@0.5:0.95", "per_class", "centre_error_px", "angle_error_deg", "fps"}
+
+
+def _cli(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def rendered8(tmp_path_factory) -> Path:
+    """8 images rendered by ``synthgen render`` (320x240, close-up) from three demo scans."""
+    from synthgen.meshes.demo import DEMO_OBJECTS, scan_like_mesh, write_source
+    from synthgen.meshes.library import add
+
+    root = tmp_path_factory.mktemp("rendered8")
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, obj in enumerate(DEMO_OBJECTS):
+            if obj.name in ("soup_can", "tuna_can", "tea_box"):
+                folder = Path(tmp) / obj.name
+                folder.mkdir()
+                mesh = scan_like_mesh(obj, np.random.default_rng([0, i]))
+                add(write_source(mesh, folder, obj.name, obj.file_format), name=obj.name, library=root / "meshes")
+    result = _cli("backgrounds", "demo", "--out", root / "bg", "--n", 4, "--size", "320x240")
+    assert result.exit_code == 0, result.output
+    result = _cli("render", "--meshes", root / "meshes", "--backgrounds", root / "bg", "--out", root / "data",
+                  "-n", 8, "--seed", 0, "--split", "1:0:0", "--viewpoints", 8, "--width", 320, "--height", 240,
+                  "--distance", "0.35:0.5", "--elevation", "60:90", "--objects-per-image", "3:5",
+                  "--cache-dir", root / "cache")
+    assert result.exit_code == 0, result.output
+    return root / "data"
+
+
+@pytest.fixture(scope="module")
+def trained(rendered8, tmp_path_factory) -> Path:
+    """The cpu preset trained 100 steps (batch 8 = the whole set) at 160x160, without augmentation."""
+    out = tmp_path_factory.mktemp("run")
+    train(rendered8, preset="cpu", out=out, epochs=100, batch=8, img=160, lr=1e-2, burn_in=20, augment=False)
+    return out
+
+
+def test_cpu_preset_overfits_eight_rendered_images(rendered8, trained, tmp_path):
+    labels = json.loads((rendered8 / "annotations" / "instances_train.json").read_text())["annotations"]
+    assert len(labels) >= 5  # something to learn
+    metrics = evaluate(trained / "last.pt", rendered8, split="train", out=tmp_path / "eval", device="cpu")
+    assert metrics["mAP@0.5"] >= 0.9, metrics
+    written = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    assert set(written) == EVAL_KEYS and written["fps"] > 0
+    assert cv2.imread(str(tmp_path / "eval" / "pr.png")) is not None
+    log = (trained / "log.csv").read_text().splitlines()
+    assert len(log) == 101 and log[0].startswith("epoch,iterations,lr,loss")
+    assert cv2.imread(str(trained / "curves.png")) is not None
+
+
+def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
+    ckpt = load_checkpoint(trained / "last.pt")
+    assert ckpt["class_names"] == ["ellipse", "rectangle"] and ckpt["config"]["img"] == 160
+    assert ckpt["anchors"].shape == (18, 3) and ckpt["epoch"] == 100
+    image = cv2.imread(str(next((rendered8 / "images" / "train").iterdir())))
+    first, second = load(trained / "last.pt", "cpu").detect(image), load(trained / "best.pt", "cpu").detect(image)
+    assert first and all(d.shape in ("ellipse", "rectangle") and d.rbox.shape == (5,) for d in first)
+    assert all(d.rbox[2] >= d.rbox[3] and -90 <= d.rbox[4] < 90 and 0 < d.score <= 1 for d in first)
+    assert [d.shape for d in first] == [d.shape for d in second]  # best.pt: the lowest-loss epoch, near the last
+    written = detect(rendered8 / "images" / "train", trained / "last.pt", tmp_path / "drawn", device="cpu")
+    assert len(written) == 8
+    drawn = np.concatenate([cv2.imread(str(p)).reshape(-1, 3) for p in written])
+    assert (drawn == PINK).all(axis=1).any() and (drawn == YELLOW).all(axis=1).any()
+
+
+def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path):
+    result = _cli("eval", "--weights", trained / "last.pt", "--weights", "classical", "--data", rendered8,
+                  "--split", "train", "--out", tmp_path, "--device", "cpu")
+    assert result.exit_code == 0, result.output
+    rows = result.output.strip().splitlines()
+    assert rows[0].startswith("detector") and rows[2].startswith("last") and rows[3].startswith("classical")
+    for name in ("last", "classical"):
+        assert set(json.loads((tmp_path / name / "eval.json").read_text())) == EVAL_KEYS
+
+
+def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path, monkeypatch):
+    import detector.train as train_module
+
+    data = make_toy_dataset(tmp_path / "toy", {"train": 6}, seed=5)
+    kw = dict(preset="cpu", epochs=3, batch=4, img=64, lr=5e-3, burn_in=2, device="cpu")
+    train(data, out=tmp_path / "straight", **kw)
+    write_log = train_module._write_log
+
+    def killed_after_two_epochs(out, history):  # the process dies once epoch 2 is on disk
+        write_log(out, history)
+        if len(history) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_write_log", killed_after_two_epochs)
+    with pytest.raises(KeyboardInterrupt):
+        train(data, out=tmp_path / "resumed", **kw)
+    monkeypatch.undo()
+    assert load_checkpoint(tmp_path / "resumed" / "last.pt")["epoch"] == 2
+    train(data, out=tmp_path / "resumed", resume=True, **kw)
+    a, b = (load_checkpoint(tmp_path / run / "last.pt") for run in ("straight", "resumed"))
+    assert a["epoch"] == b["epoch"] == 3
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    assert [h["loss"] for h in a["history"]] == [h["loss"] for h in b["history"]]
+    result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64)
+    assert result.exit_code == 2 and "--resume" in result.output  # an existing run is not overwritten
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["train", "--data", "{tmp}/nothing", "--out", "{tmp}/run"], "instances_train.json"),
+    (["train", "--data", "{toy}", "--out", "{tmp}/run", "--img", "100"], "multiple of 32"),
+    (["eval", "--weights", "{tmp}/missing.pt", "--data", "{toy}", "--split", "train"], "missing.pt"),
+    (["eval", "--weights", "{toy}/annotations/instances_train.json", "--data", "{toy}", "--split", "train"],
+     "not a detector checkpoint"),
+    (["detect", "{tmp}/none.jpg", "--weights", "classical", "--out", "{tmp}/drawn"], "none.jpg"),
+])
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, needle):
+    toy = make_toy_dataset(tmp_path / "toy", {"train": 2})
+    result = _cli(*(a.format(tmp=tmp_path, toy=toy) for a in args))
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0]
+    assert not (tmp_path / "run").exists() and not (tmp_path / "drawn").exists()

@@ -1,0 +1,218 @@
+"""IoU of polygons, rotated rectangles and ellipses, and rotated NMS, against shapely."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from shapely import affinity
+from shapely.geometry import Point, Polygon
+
+import synthgen.geometry as g
+
+
+def shapely_rect(r):
+    return Polygon(g.rbox_to_polygon(r))
+
+
+def shapely_ellipse(r):
+    """Built by shapely itself (buffered point, scaled, rotated by the rbox angle, moved)."""
+    unit = Point(0.0, 0.0).buffer(1.0, quad_segs=256)
+    return affinity.translate(affinity.rotate(affinity.scale(unit, r[2] / 2, r[3] / 2), r[4]), r[0], r[1])
+
+
+def shapely_iou(p, q):
+    union = p.union(q).area
+    return p.intersection(q).area / union if union > 0 else 0.0
+
+
+def random_pairs(rng, n):
+    def boxes():
+        w = rng.uniform(2, 80, n)
+        return np.stack([rng.uniform(0, 100, n), rng.uniform(0, 100, n), w, w * rng.uniform(0.1, 1, n), rng.uniform(-90, 90, n)], 1)
+
+    a, b = boxes(), boxes()
+    close = rng.random(n) < 0.5  # half of the pairs overlap: b near a
+    b[close, :2] = a[close, :2] + rng.normal(0, 10, (close.sum(), 2))
+    return a, b
+
+
+def edge_cases():
+    base = np.array([300.0, 200.0, 40.0, 20.0, 0.0])
+    e_u, e_v = g.rbox_axes(base)
+    cases = [
+        (base, base),  # identical
+        (base, base + [200, 0, 0, 0, 0]),  # disjoint
+        (base, base + [3, 2, -20, -10, 0]),  # contained
+        (base, base + [40, 0, 0, 0, 0]),  # touching along a short side
+        (base, base + [0, 20, 0, 0, 0]),  # touching along a long side
+        (base, base + [0, 10, 0, 0, 0]),  # sharing three half-edges (same-side collinear edges)
+        (base, base + [15, 10, -10, 0, 0]),
+        (base, base + [5, 3, 0, 0, 1e-6]),  # near-parallel edges
+        (base, base + [0, 0, 0, 0, 1e-6]),
+        (base, [300.0, 200.0, 20.0, 40.0, 90.0]),  # the same box, other description
+        (base, base + [0, 0, 0, 0, 90]),  # a cross
+        ([300.0, 200.0, 30.0, 30.0, 0.0], [300.0, 200.0, 30.0, 30.0, 45.0]),  # square and diamond
+        ([5000.0, 4000.0, 40.0, 20.0, 33.0], [5003.0, 4001.0, 40.0, 20.0, 33.0]),  # far from the origin
+        (base, base * [1, 1, 1, 0, 1]),  # a degenerate box (zero height)
+    ]
+    for angle in (-90.0, -45.0, 30.0, 89.9999):
+        r = base.copy()
+        r[4] = angle
+        e_u, e_v = g.rbox_axes(r)
+        cases += [
+            (r, r),
+            (r, np.r_[r[:2] + 20 * e_v, r[2:]]),  # shared long edge, opposite sides
+            (r, np.r_[r[:2] + 10 * e_v + 7 * e_u, r[2:]]),
+            (r, np.r_[r[:2] + 5 * e_v, 20.0, 10.0, r[4]]),  # collinear edge, same side
+        ]
+    a, b = zip(*cases)
+    return np.array(a, float), np.array(b, float)
+
+
+# --- polygons and rectangles ----------------------------------------------------------------------
+
+
+def test_polygon_iou_matches_shapely_for_convex_and_concave_subjects():
+    rng = np.random.default_rng(0)
+    for k in range(60):
+        pts = rng.uniform(0, 50, (9, 2))
+        hull = np.array(Polygon(pts).convex_hull.exterior.coords)[:-1]
+        other = np.array(Polygon(rng.uniform(10, 60, (7, 2))).convex_hull.exterior.coords)[:-1]
+        if k % 3 == 0:
+            other = other[::-1]  # either orientation
+        assert g.polygon_iou(hull, other) == pytest.approx(shapely_iou(Polygon(hull), Polygon(other)), abs=1e-9)
+    concave = np.array([[0, 0], [40, 0], [40, 40], [20, 10], [0, 40]], float)  # a "W": concave subject
+    square = np.array([[10, 5], [30, 5], [30, 35], [10, 35]], float)
+    assert g.polygon_iou(concave, square) == pytest.approx(shapely_iou(Polygon(concave), Polygon(square)), abs=1e-9)
+    assert g.polygon_iou(square, square + 100) == 0.0
+
+
+def test_rbox_iou_numpy_and_torch_match_shapely_on_random_pairs_and_edge_cases():
+    rng = np.random.default_rng(1)
+    a, b = random_pairs(rng, 300)
+    ea, eb = edge_cases()
+    a, b = np.r_[a, ea], np.r_[b, eb]
+    expected = np.array([shapely_iou(shapely_rect(x), shapely_rect(y)) for x, y in zip(a, b)])
+    assert (expected == 0).sum() > 20 and (expected > 0.5).sum() > 20 and np.isclose(expected, 1).sum() >= 6
+    numpy_iou = np.array([g.rbox_iou(x, y) for x, y in zip(a, b)])
+    np.testing.assert_allclose(numpy_iou, expected, atol=1e-4)
+    for dtype, atol in ((torch.float64, 1e-9), (torch.float32, 1e-4)):
+        ta, tb = torch.tensor(a, dtype=dtype), torch.tensor(b, dtype=dtype)
+        pairwise = g.rbox_iou_pairwise(ta, tb)
+        assert pairwise.dtype == dtype
+        np.testing.assert_allclose(pairwise.numpy(), expected, atol=atol)
+        np.testing.assert_allclose(g.rbox_iou_pairwise(tb, ta).numpy(), expected, atol=atol)  # symmetric
+
+
+def test_rbox_iou_matrix_matches_shapely():
+    rng = np.random.default_rng(2)
+    a, b = random_pairs(rng, 40)
+    b = b[:25]
+    expected = np.array([[shapely_iou(shapely_rect(x), shapely_rect(y)) for y in b] for x in a])
+    got = g.rbox_iou_matrix(torch.tensor(a), torch.tensor(b))
+    assert got.shape == (40, 25)
+    np.testing.assert_allclose(got.numpy(), expected, atol=1e-9)
+    assert g.rbox_iou_matrix(torch.zeros((0, 5)), torch.tensor(b)).shape == (0, 25)
+
+
+# --- ellipses ---------------------------------------------------------------------------------------
+
+
+def circle_iou(r1, r2, d):
+    """Exact IoU of two circles (radii r1, r2, centre distance d): the lens area formula."""
+    if d >= r1 + r2:
+        inter = 0.0
+    elif d <= abs(r1 - r2):
+        inter = math.pi * min(r1, r2) ** 2
+    else:
+        a1 = r1**2 * math.acos((d * d + r1 * r1 - r2 * r2) / (2 * d * r1))
+        a2 = r2**2 * math.acos((d * d + r2 * r2 - r1 * r1) / (2 * d * r2))
+        inter = a1 + a2 - 0.5 * math.sqrt((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2))
+    return inter / (math.pi * (r1 * r1 + r2 * r2) - inter)
+
+
+def test_ellipse_iou_is_exact_for_circles():
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        r1, r2 = rng.uniform(5, 40, 2)
+        d = rng.uniform(0, r1 + r2 + 5)
+        a = [0.0, 0.0, 2 * r1, 2 * r1, rng.uniform(-90, 90)]
+        b = [d * 0.6, d * 0.8, 2 * r2, 2 * r2, rng.uniform(-90, 90)]
+        assert g.ellipse_iou(a, b) == pytest.approx(circle_iou(r1, r2, d), abs=1e-6)
+
+
+def test_ellipse_iou_numpy_and_torch_match_shapely():
+    rng = np.random.default_rng(4)
+    a, b = random_pairs(rng, 150)
+    ea, eb = edge_cases()
+    a, b = np.r_[a, ea[:-1]], np.r_[b, eb[:-1]]  # no degenerate ellipse for shapely
+    expected = np.array([shapely_iou(shapely_ellipse(x), shapely_ellipse(y)) for x, y in zip(a, b)])
+    numpy_iou = np.array([g.ellipse_iou(x, y) for x, y in zip(a[:60], b[:60])])
+    np.testing.assert_allclose(numpy_iou, expected[:60], atol=1e-4)
+    for dtype in (torch.float64, torch.float32):
+        got = g.ellipse_iou_pairwise(torch.tensor(a, dtype=dtype), torch.tensor(b, dtype=dtype))
+        np.testing.assert_allclose(got.numpy(), expected, atol=1e-4)
+    matrix = g.ellipse_iou_matrix(torch.tensor(a[:30]), torch.tensor(b[:20]))
+    expected_matrix = np.array([[shapely_iou(shapely_ellipse(x), shapely_ellipse(y)) for y in b[:20]] for x in a[:30]])
+    np.testing.assert_allclose(matrix.numpy(), expected_matrix, atol=1e-4)
+
+
+def test_ellipse_polygon_error_bound():
+    """The claimed accuracy: < 1e-3 at n = 32 against a 2048-gon."""
+    rng = np.random.default_rng(5)
+    a, b = (torch.tensor(x) for x in random_pairs(rng, 500))
+    fine = g.ellipse_iou_pairwise(a, b, n=2048)
+    assert (g.ellipse_iou_pairwise(a, b, n=32) - fine).abs().max() < 1e-3
+    assert (g.ellipse_iou_pairwise(a, b, n=64) - fine).abs().max() < 1e-4
+
+
+# --- NMS ---------------------------------------------------------------------------------------------
+
+
+def clustered_candidates(rng, n, objects):
+    """Detector-like candidates: jittered copies of a few objects, random scores."""
+    obj = np.stack(
+        [rng.uniform(0, 300, objects), rng.uniform(0, 200, objects), rng.uniform(15, 60, objects),
+         rng.uniform(8, 40, objects), rng.uniform(-90, 90, objects)], 1
+    )
+    boxes = obj[rng.integers(0, objects, n)]
+    boxes[:, :2] += rng.normal(0, 0.1, (n, 2)) * boxes[:, 2:3]
+    boxes[:, 2:4] *= np.exp(rng.normal(0, 0.15, (n, 2)))
+    boxes[:, 4] += rng.normal(0, 8, n)
+    return boxes, rng.permutation(n) / n
+
+
+def naive_nms(boxes, scores, threshold, to_shapely):
+    shapes = [to_shapely(b) for b in boxes]
+    keep = []
+    for i in np.argsort(-scores, kind="stable"):
+        if all(shapely_iou(shapes[i], shapes[k]) <= threshold for k in keep):
+            keep.append(i)
+    return keep
+
+
+@pytest.mark.parametrize("shape, to_shapely", [("rectangle", shapely_rect), ("ellipse", shapely_ellipse)])
+def test_rotated_nms_equals_naive_greedy_nms(shape, to_shapely):
+    rng = np.random.default_rng(6)
+    for threshold, n, block in ((0.5, 150, 256), (0.3, 120, 7), (0.7, 150, 16)):
+        boxes, scores = clustered_candidates(rng, n, 12)
+        expected = naive_nms(boxes, scores, threshold, to_shapely)
+        assert 12 <= len(expected) < n
+        got = g.rotated_nms(torch.tensor(boxes, dtype=torch.float32), torch.tensor(scores), threshold, shape, block=block)
+        assert got.dtype == torch.long
+        assert got.tolist() == expected
+
+
+def test_rotated_nms_edge_cases():
+    empty = g.rotated_nms(torch.zeros((0, 5)), torch.zeros(0), 0.5)
+    assert empty.dtype == torch.long and empty.numel() == 0
+    box = torch.tensor([[50.0, 50.0, 20.0, 10.0, 0.0]])
+    # Duplicates: the first of equal scores survives; a disjoint box survives too.
+    boxes = torch.cat([box, box, box + torch.tensor([100.0, 0, 0, 0, 0])])
+    assert g.rotated_nms(boxes, torch.tensor([0.9, 0.9, 0.1]), 0.5).tolist() == [0, 2]
+    assert g.rotated_nms(boxes, torch.tensor([0.1, 0.9, 0.5]), 0.5).tolist() == [1, 2]
+    with pytest.raises(ValueError):
+        g.rotated_nms(boxes, torch.tensor([0.1, 0.9, 0.5]), 0.5, shape="triangle")
+    with pytest.raises(ValueError):
+        g.rotated_nms(boxes, torch.tensor([0.1, 0.9]), 0.5)
