@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench clean
+.PHONY: setup sysdeps dataset test bench train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -30,6 +30,23 @@ test: setup
 
 bench: setup
 	$(BIN)/python -m bench
+
+## Train the cpu detector on datasets/demo (rendered first when missing), then evaluate it beside the
+## classical baseline on the test split. Checkpoints: runs/train/best.pt and last.pt; re-running resumes.
+train: setup
+	@test -f datasets/demo/annotations/instances_train.json || $(MAKE) dataset
+	$(BIN)/synthgen train --data datasets/demo --preset cpu --out runs/train --resume
+	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/demo --split test --out runs/eval
+
+## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
+## (trained first when runs/train/best.pt is missing), without and with ZED-like depth noise, and with
+## ground-truth perception for comparison. Writes runs/grasp/report.md and trials.csv; re-running resumes.
+grasp-eval: setup
+	$(BIN)/synthgen meshes demo --if-empty
+	@test -f runs/train/best.pt || $(MAKE) train
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise none
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed
+	$(BIN)/synthgen grasp eval --perception oracle --depth-noise zed
 
 clean:
 	rm -rf runs .pytest_cache

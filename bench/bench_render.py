@@ -64,12 +64,18 @@ def run() -> list[Row]:
         disk = [_timed(lambda v=v: reread.get("master_chef_can", v, FIXED_LIGHTING, FIXED_APPEARANCE)) for v in views]
         memory = [_timed(lambda v=v: reread.get("master_chef_can", v, FIXED_LIGHTING, FIXED_APPEARANCE))
                   for v in views]
+        aliased = SpriteCache(Path(tmp) / "sprites", library, camera, supersample=1)
+        aliased.get("master_chef_can", views[0], FIXED_LIGHTING, FIXED_APPEARANCE)
+        plain = [_timed(lambda v=v: aliased.get("master_chef_can", v, FIXED_LIGHTING, FIXED_APPEARANCE))
+                 for v in views[1:]]
         sizes = [reread.get("master_chef_can", v, FIXED_LIGHTING, FIXED_APPEARANCE).rgba.shape[:2] for v in views]
     mean_px = float(np.mean([h * w for h, w in sizes]))
     rows += [
         Row("first sprite of an object (load, crease split, render)", first, "s", what),
         Row("sprite, fixed appearance and lighting, 640x480 camera", float(np.median(fixed)), "s",
             f"median of {len(fixed)} views, 30-90 deg, 0.4-1.2 m; mean sprite {mean_px:.0f} px"),
+        Row("sprite, fixed, no supersampling (aliased edges)", float(np.median(plain)), "s",
+            "median, same views: the cost of 3x3 anti-aliasing is the ratio to the row above"),
         Row("sprite, new random appearance + lighting", float(np.median(jittered)), "s",
             "median; includes styling the mesh (hue, gloss, procedural texture) and its upload"),
         Row("sprite, known appearance, new random lighting", float(np.median(relit)), "s", "median"),

@@ -106,7 +106,8 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
         ckpt = torch.load(path, map_location=device, weights_only=True)
         ckpt["config"], ckpt["anchors"], ckpt["model"], ckpt["class_names"]  # noqa: B018 - presence check
     except Exception as exc:  # a truncated file, or not a detector checkpoint
-        raise UserError(f"--weights {path} is not a detector checkpoint ({type(exc).__name__}: {exc})") from exc
+        reason = (str(exc).strip().splitlines() or [""])[0][:120]
+        raise UserError(f"--weights {path} is not a detector checkpoint ({type(exc).__name__}: {reason})") from exc
     return ckpt
 
 

@@ -51,8 +51,12 @@ def cache_dir() -> Path:
 
 
 def default_camera() -> Camera:
-    """The cell's top camera: a ZED (VGA) 0.65 m from the work area's centre, 23 deg off vertical, robot at top."""
-    return zed_camera(look_at(eye_world=(0.75, 0.0, 0.60), target_world=(0.50, 0.0, 0.0),
+    """The cell's top camera: a ZED (VGA) 0.55 m from the work area's centre, 21 deg off vertical, robot at top.
+
+    At this distance a 66 mm can spans about 45 px of the 672 px image, 7 % of its width -- inside the
+    range of the training renders (0.4-1.2 m with a 600 px focal length over 640 px: 5-15 %).
+    """
+    return zed_camera(look_at(eye_world=(0.70, 0.0, 0.51), target_world=(0.50, 0.0, 0.0),
                               up_world=(-1.0, 0.0, 0.0)))
 
 
@@ -302,7 +306,7 @@ class Cell:
         c = self.client
         col = c.createCollisionShape(c.GEOM_MESH, fileName=str(obj.collision_file))
         vis = c.createVisualShape(c.GEOM_MESH, fileName=str(obj.visual_file))
-        quat = _quat_xyzw(T_world_obj[:3, :3])
+        quat = quat_xyzw(T_world_obj[:3, :3])
         uid = c.createMultiBody(obj.mass, col, vis, T_world_obj[:3, 3].tolist(), quat,
                                 baseInertialFramePosition=obj.centroid_obj.tolist())
         c.changeDynamics(uid, -1, lateralFriction=OBJECT_FRICTION, spinningFriction=0.002,
@@ -400,7 +404,7 @@ class Cell:
         self.client.disconnect()
 
 
-def _quat_xyzw(R: np.ndarray) -> list[float]:
+def quat_xyzw(R: np.ndarray) -> list[float]:
     """pybullet's (x, y, z, w) quaternion of a rotation matrix."""
     from scipy.spatial.transform import Rotation
 

@@ -56,10 +56,11 @@ def failure_strip(recorder: Recorder, attempt: Attempt) -> np.ndarray:
         scale = STRIP_HEIGHT / image.shape[0]
         panels.append(_caption(cv2.resize(image, (round(image.shape[1] * scale), STRIP_HEIGHT)), phase))
     strip = np.hstack(panels) if panels else np.zeros((STRIP_HEIGHT, 256, 3), np.uint8)
-    footer = np.zeros((22, strip.shape[1], 3), np.uint8)
-    text = (f"{attempt.protocol} {attempt.group} attempt {attempt.attempt}: {attempt.object or '(no object)'} "
-            f"-- {attempt.reason}; position error {attempt.position_error_mm:.1f} mm")
-    cv2.putText(footer, text, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 200, 255), 1, cv2.LINE_AA)
+    footer = np.zeros((40, strip.shape[1], 3), np.uint8)
+    lines = (f"{attempt.protocol} {attempt.group}, attempt {attempt.attempt}: {attempt.object or '(no object)'}",
+             f"{attempt.reason}; grasp centre off by {attempt.position_error_mm:.1f} mm")
+    for k, text in enumerate(lines):
+        cv2.putText(footer, text, (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 200, 255), 1, cv2.LINE_AA)
     return np.vstack([strip, footer])
 
 

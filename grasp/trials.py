@@ -28,7 +28,7 @@ from grasp import motion
 from grasp.camera import look_at, render
 from grasp.cell import HOME_Q, Cell, SimObject, face_extent, footprint_radius, top_down_tcp, top_face
 from grasp.grasp_pose import ENOUGH_CLEARANCE, GraspPlan, locate_face, plan_grasp
-from grasp.perception import Seen, capture_stream, group_detections
+from grasp.perception import Seen, capture_stream, face_outline_px, group_detections
 from synthgen.geometry import angle_diff_deg
 from synthgen.scene import Camera
 
@@ -133,9 +133,17 @@ def _reachable(cell: Cell, top_world: np.ndarray) -> bool:
     return False
 
 
+def _in_view(cell: Cell, face: dict, T_world_obj: np.ndarray, margin_px: float = 12.0) -> bool:
+    """The face's image outline lies inside the camera's image, ``margin_px`` from the border."""
+    outline = face_outline_px(cell, face, T_world_obj)[2]
+    W, H = cell.camera.width, cell.camera.height
+    return bool(outline.min() >= margin_px and outline[:, 0].max() <= W - 1 - margin_px
+                and outline[:, 1].max() <= H - 1 - margin_px)
+
+
 def sample_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool,
-                  tries: int = 400) -> list[np.ndarray]:
-    """``T_world_obj`` for each object: a resting pose, a yaw and a reachable place, footprints apart."""
+                  tries: int = 1000) -> list[np.ndarray]:
+    """``T_world_obj`` for each object: a resting pose, a yaw and a place in reach and in view, apart."""
     poses = []
     for obj in objects:
         options = rest_poses(obj, cell.gripper.stroke)
@@ -166,7 +174,7 @@ def sample_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator
             T_world_obj = T @ T_rest
             face = top_face(obj.primitive, T_world_obj)
             top = T_world_obj[:3, :3] @ np.asarray(face["centre"], float) + T_world_obj[:3, 3]
-            if not _reachable(cell, top):
+            if not _in_view(cell, face, T_world_obj) or not _reachable(cell, top):
                 continue
             placed.append((xy, radius))
             out.append(T_world_obj)

@@ -32,8 +32,9 @@ def random_pairs(rng, n):
         return np.stack([rng.uniform(0, 100, n), rng.uniform(0, 100, n), w, w * rng.uniform(0.1, 1, n), rng.uniform(-90, 90, n)], 1)
 
     a, b = boxes(), boxes()
-    close = rng.random(n) < 0.5  # half of the pairs overlap: b near a
-    b[close, :2] = a[close, :2] + rng.normal(0, 10, (close.sum(), 2))
+    close = rng.random(n) < 0.5  # half of the pairs overlap: b is a jittered a, by 0.01% to 30%
+    jitter = rng.normal(0, 1, (close.sum(), 5)) * 10.0 ** rng.uniform(-4, -0.5, (close.sum(), 1))
+    b[close] = a[close] * (1 + jitter * [0, 0, 1, 1, 0]) + jitter * [20, 20, 0, 0, 30]
     return a, b
 
 
@@ -159,10 +160,12 @@ def test_ellipse_iou_numpy_and_torch_match_shapely():
 
 
 def test_ellipse_polygon_error_bound():
-    """The claimed accuracy: < 1e-3 at n = 32 against a 2048-gon."""
+    """The claimed accuracy (< 1e-3 at n = 32, < 1e-4 at n = 64), near-identical pairs included."""
     rng = np.random.default_rng(5)
-    a, b = (torch.tensor(x) for x in random_pairs(rng, 500))
-    fine = g.ellipse_iou_pairwise(a, b, n=2048)
+    a, b = (torch.tensor(x) for x in random_pairs(rng, 1000))
+    b[:10] = a[:10]
+    fine = torch.tensor([g.ellipse_iou(x, y, n=4096) for x, y in zip(a.numpy(), b.numpy())])
+    assert (fine[:10] == 1).all() and (fine > 0.99).sum() > 20
     assert (g.ellipse_iou_pairwise(a, b, n=32) - fine).abs().max() < 1e-3
     assert (g.ellipse_iou_pairwise(a, b, n=64) - fine).abs().max() < 1e-4
 

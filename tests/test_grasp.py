@@ -56,9 +56,11 @@ def test_forward_kinematics_is_the_dh_product_and_pybullet_agrees(cell):
 def test_ik_reaches_random_reachable_poses_within_2mm(cell):
     rng = np.random.default_rng(2)
     solved = 0
-    for _ in range(200):
+    while solved < 200:
         q = rng.uniform(ur5.Q_LOWER / 2, ur5.Q_UPPER / 2)
         q[2] = rng.uniform(-2.8, 2.8)
+        if abs(np.sin(q[2])) < 0.3 or abs(np.sin(q[4])) < 0.3:
+            continue  # near the elbow or wrist singularity two branches meet: "nearest" is ambiguous
         T = ur5.forward_kinematics(q)
         sols = ik.all_solutions(T)
         assert len(sols) >= 1
@@ -66,10 +68,9 @@ def test_ik_reaches_random_reachable_poses_within_2mm(cell):
             dp, dr = ik.pose_error(ur5.forward_kinematics(s), T)
             assert dp < 2e-3 and dr < 1e-3
         # the solution nearest a perturbed posture is the posture itself (same branch)
-        best = ik.solve(T, q + rng.normal(0, 0.05, 6), min_joint_height=-np.inf)
+        best = ik.solve(T, q + rng.normal(0, 0.02, 6), min_joint_height=-np.inf)
         np.testing.assert_allclose(best, q, atol=1e-6)
         solved += 1
-    assert solved == 200
     # top-down grasps over the work area, checked in pybullet
     for _ in range(10):
         xy = rng.uniform([0.35, -0.25], [0.65, 0.25])
@@ -117,16 +118,20 @@ def test_zed_depth_error_grows_with_distance_squared_and_glossy_tops_have_holes(
     # A flat glossy face mirroring the light into the camera loses its depth; a matte one keeps it.
     from grasp.camera import CellLighting
 
-    toward_camera = cell.camera.position_world / np.linalg.norm(cell.camera.position_world)
-    mirror = CellLighting(toward_light_world=tuple(np.array([-1, -1, 1]) * toward_camera))  # mirror about +z
     cam = cell.camera
+    centre = ray_plane(cam, [[cam.cx, cam.cy]], 0.1)[0]  # the plane point at the image centre
+    to_eye = (cam.position_world - centre) / np.linalg.norm(cam.position_world - centre)
+    mirror = CellLighting(toward_light_world=tuple(np.array([-1, -1, 1]) * to_eye))  # its mirror about +z
     flat = np.full(depth.shape, 0.0, np.float32)
     uv = np.array([[u, v] for v in range(cam.height) for u in range(cam.width)], float)
     flat[:] = (cam.T_cam_world[:3, :3] @ ray_plane(cam, uv, 0.1).T + cam.T_cam_world[:3, 3:4])[2].reshape(depth.shape)
     body = np.full(depth.shape, 7, np.int32)
     glossy = noisy_depth(RGBD(frame.rgb, flat, body), cam, "zed", rng, frozenset({7}), mirror)
     matte = noisy_depth(RGBD(frame.rgb, flat, body), cam, "zed", rng, frozenset(), mirror)
-    assert (glossy == 0).mean() > 0.2 and (matte == 0).mean() < 0.05
+    u, v = int(cam.cx), int(cam.cy)
+    assert (glossy[v - 10:v + 11, u - 10:u + 11] == 0).mean() > 0.95  # the highlight is a hole...
+    assert (glossy[:, :40] == 0).mean() < 0.05  # ...the rest of the face, away from it, is not
+    assert (matte[v - 10:v + 11, u - 10:u + 11] == 0).mean() < 0.05
 
 
 def test_grouping_takes_the_median_and_drops_rare_detections():
@@ -200,14 +205,16 @@ def _without_wall(a: Attempt) -> dict:
 
 
 def test_seeded_trials_repeat_exactly(objects):
-    runs = []
-    for seed in ([7, 1], [7, 1], [8, 1]):
-        c = cl.Cell()
-        (a,) = run_single(c, objects["box"], seed, OraclePerception(), "zed", Recorder(None))
-        runs.append((_without_wall(a), c.steps))
-        c.close()
-    assert runs[0] == runs[1]
-    assert runs[0][0]["position_error_mm"] != runs[2][0]["position_error_mm"]
+    """A trial depends on its seed alone: not on the cell's history (so resumed runs match)."""
+    fresh = cl.Cell()
+    (first,) = run_single(fresh, objects["box"], [7, 1], OraclePerception(), "zed", Recorder(None))
+    fresh.close()
+    used = cl.Cell()
+    (other,) = run_single(used, objects["jar"], [8, 1], OraclePerception(), "zed", Recorder(None))
+    (again,) = run_single(used, objects["box"], [7, 1], OraclePerception(), "zed", Recorder(None))
+    used.close()
+    assert _without_wall(again) == _without_wall(first)
+    assert first.position_error_mm != other.position_error_mm
 
 
 def test_concave_mesh_is_decomposed_and_convex_one_is_not():

@@ -37,7 +37,9 @@ def test_every_demo_object_refits_its_generating_parameters(library, obj):
     p = entry.primitive
     assert p.kind == obj.kind and not p.forced and not p.warnings
     generating = {"cylinder": lambda s: (s[0], s[0], s[1]), "box": lambda s: s, "sphere": lambda s: (s[0],) * 3}
-    assert 1000 * primitive_size(p.kind, p.dimensions) == pytest.approx(generating[obj.kind](obj.size_mm), rel=0.01)
+    # within 1 % (or 0.5 mm: twice the demo's surface-noise amplitude, which the envelope includes)
+    assert 1000 * primitive_size(p.kind, p.dimensions) == pytest.approx(generating[obj.kind](obj.size_mm),
+                                                                         rel=0.01, abs=0.5)
     assert p.units == {"source": "mm", "scale_to_m": 0.001, "guessed": True}
     assert p.residual_mm < 0.6 and p.confidence > 0.95
     mesh = entry.load_mesh()

@@ -21,7 +21,8 @@ def scan_of(clean: trimesh.Trimesh, rng: np.random.Generator) -> tuple[trimesh.T
     v = v + rng.normal(scale=0.0005, size=v.shape)
     spikes = rng.choice(len(v), size=len(v) // 100, replace=False)
     directions = rng.normal(size=(len(spikes), 3))
-    v[spikes] += directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(0.005, 0.03, (len(spikes), 1))
+    lengths = rng.uniform(0.005, 0.03, (len(spikes), 1))
+    v[spikes] += directions / np.linalg.norm(directions, axis=1, keepdims=True) * lengths
     mesh = trimesh.Trimesh(v, f, process=False)
     centres = mesh.triangles_center
     hole_centres = centres[rng.choice(len(centres), size=4, replace=False)]

@@ -17,7 +17,7 @@ from synthgen.render.camera import make_camera
 from synthgen.render.labels import label_faces
 from synthgen.render.lighting import FIXED_LIGHTING, sample_lighting
 from synthgen.render.preview import draw_sprite, draw_sprites
-from synthgen.render.renderer import prepare_asset, shared_renderer
+from synthgen.render.renderer import load_asset, shared_renderer
 from synthgen.render.sprites import SpriteCache, render_sprite, resting_pose, sample_stable_pose
 from synthgen.render.viewpoints import Viewpoint
 from synthgen.scene import ObjectPose, Scene
@@ -75,8 +75,7 @@ def test_cache_hit_returns_the_arrays_of_a_fresh_render(library, tmp_path):
     _assert_same_sprite(first, reread)
     assert not reread.rgba.flags.writeable  # shared arrays are read-only
     entry = cache.entries["can"]
-    fresh = render_sprite(prepare_asset("can", entry.load_mesh(), "missing"), entry.primitive, CAMERA, VIEW,
-                          lighting, appearance)
+    fresh = render_sprite(load_asset(entry), entry.primitive, CAMERA, VIEW, lighting, appearance)
     _assert_same_sprite(first, fresh)
 
 
@@ -124,7 +123,7 @@ def test_editing_the_library_or_corrupting_an_entry_renders_again(library, tmp_p
 def test_sprite_is_the_full_frame_cut_at_its_origin_with_labels_moved(library, tmp_path):
     cache = SpriteCache(tmp_path, library, CAMERA)
     entry = cache.entries["box"]
-    asset = prepare_asset("box", entry.load_mesh(), "missing")
+    asset = load_asset(entry)
     sprite = render_sprite(asset, entry.primitive, CAMERA, VIEW, FIXED_LIGHTING, FIXED_APPEARANCE)
     T_world_obj = resting_pose(entry.primitive)
     frame_camera = CAMERA.posed(VIEW.T_world_cam([0, 0, 0.02]))

@@ -147,4 +147,16 @@ def backgrounds_import(source, out, short_side, every, max_hamming, limit):
     click.echo(f"imported {len(written)} backgrounds into {out}")
 
 
+@backgrounds.command("capture-sim")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("backgrounds"), show_default=True)
+@click.option("--n", "n", type=int, default=24, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+def backgrounds_capture_sim(out, n, seed):
+    """Capture empty-table views from the grasp cell's camera (new lighting and table top each)."""
+    from grasp.backgrounds import capture_sim
+
+    written = capture_sim(out, n, seed)
+    click.echo(f"captured {len(written)} simulated cell backgrounds into {out}")
+
+
 COMMANDS = (render_cmd, export_cmd, validate_cmd, show_cmd, backgrounds)

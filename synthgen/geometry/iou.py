@@ -53,10 +53,9 @@ def rbox_iou(a, b):
 
 
 def ellipse_iou(a, b, n=512):
-    """IoU of the two ellipses inscribed in rboxes ``a`` and ``b``: error below 1e-7 at ``n = 512``.
+    """IoU of the two ellipses inscribed in rboxes ``a`` and ``b``: error about 1e-7 at ``n = 512``.
 
-    One ellipse is exact and the other an ``n``-gon of equal area (see
-    :func:`synthgen.geometry.iou_torch.ellipse_iou_pairwise`).
+    ``a`` is exact, ``b`` an ``n``-gon with its slivers (see :mod:`synthgen.geometry.iou_torch`).
     """
     import torch
 

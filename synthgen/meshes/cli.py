@@ -8,6 +8,7 @@ import click
 
 from synthgen.meshes.library import DEFAULT_LIBRARY, LibraryEntry
 from synthgen.meshes.primitive import KINDS, Primitive
+from synthgen.meshes.units import describe_units
 
 _library = click.option("--library", default=DEFAULT_LIBRARY, show_default=True, type=click.Path(file_okay=False),
                         help="Mesh library folder.")
@@ -19,10 +20,8 @@ _units = click.option("--units", type=click.Choice(("auto", "m", "cm", "mm")), d
 
 def _summary(p: Primitive) -> str:
     size = " x ".join(f"{v * 1000:.1f}" for v in p.size_m)
-    units = p.units
-    how = "guessed from its size" if units["guessed"] else "given"
     return (f"{p.name}: {p.kind} {size} mm, residual {p.residual_mm:.2f} mm, confidence {p.confidence:.2f}, "
-            f"texture {p.texture}; source units {units['source']} ({how})")
+            f"texture {p.texture}; {describe_units(p.units, float(max(p.size_m)))}")
 
 
 def _report(p: Primitive) -> None:

@@ -252,13 +252,16 @@ def scan_like_mesh(obj: DemoObject, rng: np.random.Generator) -> trimesh.Trimesh
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     mesh.update_faces(mesh.nondegenerate_faces())
     if image is not None:
-        mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(image))
+        # A white diffuse factor: trimesh's default (0.4 grey) would darken the label texture it multiplies.
+        material = trimesh.visual.material.SimpleMaterial(image=Image.fromarray(image), diffuse=[255, 255, 255, 255])
+        mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
     else:
         bg, accent = obj.colours  # a ball's curved seam band
         unit = vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
         seam = np.abs(unit[:, 2] - 0.6 * np.sin(2 * np.arctan2(unit[:, 1], unit[:, 0]))) < 0.08
         colours = np.where(seam[:, None], accent, bg)
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.column_stack([colours, np.full(len(seam), 255)]))
+        rgba = np.column_stack([colours, np.full(len(seam), 255)])
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba)
     pose = np.eye(4)
     pose[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     pose[:3, 3] = rng.uniform(-100, 100, size=3)
@@ -295,6 +298,6 @@ def demo(library: str | Path = DEFAULT_LIBRARY, seed: int = 0, if_empty: bool = 
             folder = Path(tmp) / obj.name
             folder.mkdir()
             path = write_source(mesh, folder, obj.name, obj.file_format)
-            built.append(add(path, name=obj.name, library=library, force=True,
-                             source=f"synthgen meshes demo --seed {seed} ({obj.name}.{obj.file_format}, mm, random pose)"))
+            source = f"synthgen meshes demo --seed {seed} ({path.name}, mm, random pose)"
+            built.append(add(path, name=obj.name, library=library, force=True, source=source))
     return built

@@ -138,6 +138,6 @@ def show(name: str, out: str | Path, library: str | Path = DEFAULT_LIBRARY) -> P
     entries = {e.name: e for e in load_library(library)}
     if name not in entries:
         raise UserError(f"no object {name!r} in {library}; it holds: {', '.join(entries) or 'nothing'}")
-    ok, png = cv2.imencode(".png", cv2.cvtColor(draw_entry(entries[name]), cv2.COLOR_RGB2BGR))
+    _, png = cv2.imencode(".png", cv2.cvtColor(draw_entry(entries[name]), cv2.COLOR_RGB2BGR))
     write_bytes(out, png.tobytes())
     return out

@@ -34,10 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
+import trimesh
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
-
-import trimesh
 
 N_SAMPLES = 6000
 MAX_NFEV = 40  # the right kind converges in ~10 evaluations; a wrong one need not be polished
@@ -61,14 +60,15 @@ class Fit:
     ``R_src_prim`` has the primitive's axes as columns (cylinder: column 2 is the axis; box: the
     three edge directions, matching ``size``), ``centre_src`` is the primitive's centre, and
     ``size`` is cylinder ``(radius, height)``, box ``(x, y, z)`` edge lengths or sphere ``(radius,)``.
+    ``residual_mm`` and ``confidence`` (module docstring) are filled in once the fit is final.
     """
 
     kind: str
     R_src_prim: np.ndarray
     centre_src: np.ndarray
     size: np.ndarray
-    residual_mm: float
-    confidence: float
+    residual_mm: float = float("nan")
+    confidence: float = float("nan")
 
     @property
     def extent_m(self) -> float:
@@ -260,11 +260,19 @@ def _tolerance(extent_m: float) -> float:
 
 
 def _scored(fit: Fit, pts: np.ndarray) -> Fit:
+    """``fit`` with its residual and confidence over the samples ``pts`` (see the module docstring)."""
     d = np.sort(distances(fit, pts))
     kept = d[: max(1, int(TRIM_FRACTION * len(d)))]
     fit.residual_mm = float(np.sqrt(np.mean(kept ** 2)) * 1000.0)
     fit.confidence = float(np.mean(d <= _tolerance(fit.extent_m)))
     return fit
+
+
+def _robust_least_squares(residuals, x0: np.ndarray, scale: float) -> np.ndarray:
+    """Soft-L1 least squares (inlier scale ``scale``). LSMR steps avoid a dense SVD per iteration,
+    which multithreaded BLAS makes slow on a busy machine."""
+    return least_squares(residuals, x0, loss="soft_l1", f_scale=scale, x_scale="jac", max_nfev=MAX_NFEV,
+                         tr_solver="lsmr").x
 
 
 def fit_cylinder(pts: np.ndarray, nrm: np.ndarray) -> Fit:
@@ -283,9 +291,9 @@ def fit_cylinder(pts: np.ndarray, nrm: np.ndarray) -> Fit:
         p = (pts - R0 @ x[2:5]) @ R
         return _sdf_cylinder(p, x[5], x[6])
 
-    x = least_squares(residuals, x0, loss="soft_l1", f_scale=scale, x_scale="jac", max_nfev=MAX_NFEV, tr_solver="lsmr").x
+    x = _robust_least_squares(residuals, x0, scale)
     R = R0 @ Rotation.from_rotvec([x[0], x[1], 0]).as_matrix()
-    return Fit("cylinder", R, R0 @ x[2:5], np.abs(x[5:7]), 0.0, 0.0)
+    return Fit("cylinder", R, R0 @ x[2:5], np.abs(x[5:7]))
 
 
 def fit_box(pts: np.ndarray, nrm: np.ndarray) -> Fit:
@@ -302,9 +310,9 @@ def fit_box(pts: np.ndarray, nrm: np.ndarray) -> Fit:
         R = R0 @ Rotation.from_rotvec(x[:3]).as_matrix()
         return _sdf_box((pts - R0 @ x[3:6]) @ R, x[6:9])
 
-    x = least_squares(residuals, x0, loss="soft_l1", f_scale=scale, x_scale="jac", max_nfev=MAX_NFEV, tr_solver="lsmr").x
+    x = _robust_least_squares(residuals, x0, scale)
     R = R0 @ Rotation.from_rotvec(x[:3]).as_matrix()
-    return Fit("box", R, R0 @ x[3:6], np.abs(x[6:9]), 0.0, 0.0)
+    return Fit("box", R, R0 @ x[3:6], np.abs(x[6:9]))
 
 
 def fit_sphere(pts: np.ndarray, nrm: np.ndarray) -> Fit:
@@ -315,8 +323,8 @@ def fit_sphere(pts: np.ndarray, nrm: np.ndarray) -> Fit:
     def residuals(x):
         return _sdf_sphere(pts - x[:3], x[3])
 
-    x = least_squares(residuals, np.append(centre0, radius0), loss="soft_l1", f_scale=scale, x_scale="jac", max_nfev=MAX_NFEV, tr_solver="lsmr").x
-    return Fit("sphere", np.eye(3), x[:3], np.abs(x[3:4]), 0.0, 0.0)
+    x = _robust_least_squares(residuals, np.append(centre0, radius0), scale)
+    return Fit("sphere", np.eye(3), x[:3], np.abs(x[3:4]))
 
 
 # --- envelope: each face moved out to where the scan's surface is, beyond its mean ---
@@ -367,7 +375,7 @@ def _envelope(fit: Fit, mesh: trimesh.Trimesh) -> Fit:
         centre += fit.R_src_prim @ ((shift[:3] - shift[3:]) / 2)
     else:
         size += shift[0]
-    return Fit(fit.kind, fit.R_src_prim, centre, size, 0.0, 0.0)
+    return Fit(fit.kind, fit.R_src_prim, centre, size)
 
 
 FITTERS = {"cylinder": fit_cylinder, "box": fit_box, "sphere": fit_sphere}

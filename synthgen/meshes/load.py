@@ -42,13 +42,17 @@ def load_source(path: str | Path) -> LoadedMesh:
     if path.stat().st_size == 0:
         raise UserError(f"{path} is empty; export the mesh again")
     named_textures = _named_textures(path) if suffix == ".obj" else []
+    # trimesh logs (rather than raises) on unreadable textures; those are reported below, once.
+    trimesh_log = logging.getLogger("trimesh")
+    level = trimesh_log.level
+    trimesh_log.setLevel(logging.ERROR)
     try:
-        # trimesh logs (rather than raises) on unreadable textures; those are handled below.
-        logging.getLogger("trimesh").setLevel(logging.ERROR)
         loaded = trimesh.load(path, process=False)
     except Exception as exc:  # any parser failure is a corrupt file to the user
         raise UserError(f"{path} could not be read as {suffix[1:].upper()} ({type(exc).__name__}: "
                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'}); is the file corrupt?") from None
+    finally:
+        trimesh_log.setLevel(level)
     mesh = _as_one_mesh(loaded, path)
     if len(mesh.faces) == 0 or len(mesh.vertices) < 4:
         raise UserError(f"{path} holds no triangles ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces); "

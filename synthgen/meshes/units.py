@@ -49,8 +49,7 @@ def resolve_units(largest_extent: float, units: str = "auto", where: str = "mesh
     return {"source": best, "scale_to_m": SCALE_TO_M[best], "guessed": True}
 
 
-def describe_units(units: dict, largest_extent: float) -> str:
-    """One sentence stating the units used, e.g. for the guess the CLI reports."""
-    how = "guessed from its size" if units["guessed"] else "as given"
-    size_m = largest_extent * units["scale_to_m"]
-    return f"units: {units['source']} ({how}; the object is {_metres(size_m)} across)"
+def describe_units(units: dict, size_m: float) -> str:
+    """A phrase stating the units used (and whether they were guessed), for the CLI's report."""
+    how = f"guessed from its size, {_metres(size_m)}" if units["guessed"] else "as given"
+    return f"source units {units['source']} ({how})"

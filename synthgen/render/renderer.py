@@ -58,6 +58,12 @@ def prepare_asset(name: str, mesh: trimesh.Trimesh, texture: str = "none") -> Re
     return RenderAsset(name, mesh, texture)
 
 
+def load_asset(entry) -> RenderAsset:
+    """The render asset of a mesh-library entry (:class:`synthgen.meshes.library.LibraryEntry`): its
+    canonical mesh, prepared by :func:`prepare_asset`. Cached and uncached sprites both start here."""
+    return prepare_asset(entry.name, entry.load_mesh(), entry.primitive.texture)
+
+
 def _box_filter(fine: np.ndarray, s: int) -> np.ndarray:
     h, w = fine.shape[0] // s, fine.shape[1] // s
     return fine.reshape(h, s, w, s, *fine.shape[2:]).mean(axis=(1, 3))

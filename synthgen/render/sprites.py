@@ -28,7 +28,7 @@ from synthgen.geometry import transform_conic
 from synthgen.meshes.library import load_library
 from synthgen.meshes.primitive import Primitive
 from synthgen.render.labels import FaceLabel, label_faces
-from synthgen.render.renderer import Z_NEAR, Renderer, RenderAsset, prepare_asset, shared_renderer
+from synthgen.render.renderer import Z_NEAR, Renderer, RenderAsset, load_asset, shared_renderer
 from synthgen.render.viewpoints import Viewpoint
 from synthgen.scene import Appearance, Camera, Lighting, ObjectPose, Scene
 
@@ -216,8 +216,7 @@ class SpriteCache:
     def _asset(self, name: str) -> RenderAsset:
         """The object's render asset (loaded on its first miss)."""
         if name not in self._assets:
-            entry = self._entry(name)
-            self._assets[name] = prepare_asset(name, entry.load_mesh(), entry.primitive.texture)
+            self._assets[name] = load_asset(self._entry(name))
         return self._assets[name]
 
     def key(self, object_name: str, viewpoint: Viewpoint, lighting: Lighting, appearance: Appearance,
