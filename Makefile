@@ -21,9 +21,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip check
 	@touch $(STAMP)
 
-## Build the demo mesh library (when meshes/ holds no objects).
+## Build the demo mesh library and demo backgrounds (each only when its folder is empty), then render
+## datasets/demo, validate it and draw datasets/demo-sheet.png. Re-running resumes (or finds it done).
+DEMO_IMAGES ?= 300
+WORKERS ?= 2
 dataset: setup
 	$(BIN)/synthgen meshes demo --if-empty
+	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
+	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/demo -n $(DEMO_IMAGES) --seed 0 --workers $(WORKERS)
+	$(BIN)/synthgen validate datasets/demo
+	$(BIN)/synthgen show datasets/demo --n 16 --out datasets/demo-sheet.png
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -19,7 +19,7 @@ import click
 @click.option("--lr", type=float, default=1e-3, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
 @click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--workers", type=int, default=0, show_default=True, help="Data-loading processes.")
+@click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, epochs, batch, img, device, lr, angle_loss, seed, workers, no_augment, resume):

@@ -125,8 +125,8 @@ def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, 
         for b in labels[:, 0].unique().long().tolist():
             gts = labels[labels[:, 0] == b][:, 2:7]
             flat = rboxes[b].reshape(-1, 5)
-            best = rbox_iou_matrix(flat.double().cpu(), gts.double().cpu()).max(dim=1).values
-            mask[b] = (best > ignore_iou).view(mask.shape[1:]).to(raw.device)
+            best = rbox_iou_matrix(flat.double(), gts.double()).max(dim=1).values
+            mask[b] = (best > ignore_iou).view(mask.shape[1:])
     return mask
 
 

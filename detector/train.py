@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import time
 from pathlib import Path
 
@@ -78,7 +79,7 @@ def _write_log(out: Path, history: list[dict]) -> None:
 def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train", epochs: int = 30, batch: int = 8,
           img: int | None = None, device: str = "auto", resume: bool = False, seed: int = 0, lr: float = 1e-3,
           momentum: float = 0.9, weight_decay: float = 5e-4, angle_loss: str = "periodic", burn_in: int = 200,
-          workers: int = 0, augment: bool = True) -> dict:
+          workers: int | None = None, augment: bool = True) -> dict:
     """Train a detector on ``DATA``'s train split; returns the summary of the last epoch.
 
     ``resume``: continue the run in ``OUT`` from its ``last.pt`` (starting fresh when there is none).
@@ -93,7 +94,9 @@ def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train",
     if not records or not sum(len(r.labels) for r in records):
         raise UserError(f"{data}: the train split has no labelled images; render more images or change --split")
     has_val = (Path(data) / "annotations" / "instances_val.json").is_file()
-    val_records = [r for r in load_split(data, "val") if len(r.labels)] if has_val else []
+    val_records = load_split(data, "val") if has_val else []
+    if not any(len(r.labels) for r in val_records):
+        val_records = []  # nothing to score against: best.pt then follows the training loss
     dev = resolve_device(device)
     last = out / "last.pt"
     if last.exists() and not resume:
@@ -122,6 +125,8 @@ def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train",
     optimizer = torch.optim.SGD([{"params": params_w, "weight_decay": weight_decay},
                                  {"params": params_bn, "weight_decay": 0.0}], lr=lr, momentum=momentum, nesterov=True)
     use_amp = dev.type == "cuda"
+    if workers is None:  # decoding and warping keep a GPU waiting; on the CPU they would only compete
+        workers = min(8, os.cpu_count() or 1) if use_amp else 0
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     history, start_epoch, best = [], 0, -math.inf
     if ckpt is not None:

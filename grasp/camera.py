@@ -152,7 +152,7 @@ class ZedDepthModel:
     baseline_m: float = 0.12
     disparity_sigma_px: float = 0.25     # per pixel, per frame
     smooth_sigma_px: float = 0.15        # smooth across the image (matching windows), per frame
-    glossy_cone_deg: float = 12.0        # mirror reflection of the light within this cone of the ray -> hole
+    glossy_cone_deg: float = 20.0        # mirror reflection of the light within this cone of the ray -> hole
     edge_jump_m: float = 0.02            # a depth edge larger than this leaves an occlusion band...
     edge_band_px: int = 3                # ...this wide
     dropout: float = 0.01                # random missing pixels

@@ -270,6 +270,7 @@ class Cell:
         self.arm_joints = [self.joint[n] for n in ur5.JOINT_NAMES]
         self.finger_joints = [self.joint["finger_left"], self.joint["finger_right"]]
         self.finger_links = {self.link["finger_left"], self.link["finger_right"]}
+        self.gripper_links = self.finger_links | {self.link["gripper_palm"]}
         for j in self.finger_links:
             c.changeDynamics(self.robot, j, lateralFriction=self.gripper.pad_friction, spinningFriction=0.002)
         # The fingers are geared together (as the real linkage is): they close symmetrically about the TCP.
@@ -386,6 +387,13 @@ class Cell:
     def robot_contacts(self) -> list[tuple[int, int]]:
         """(robot link, other body) of every contact of the arm or gripper now."""
         return [(pt[3], pt[2]) for pt in self.client.getContactPoints(bodyA=self.robot)]
+
+    def contacts_of(self, uid: int) -> set[int]:
+        """The bodies touching body ``uid`` now."""
+        return {pt[2] for pt in self.client.getContactPoints(bodyA=uid)}
+
+    def link_name(self, link: int) -> str:
+        return "base_link" if link == -1 else self.client.getJointInfo(self.robot, link)[12].decode()
 
     # -- kinematics of this cell
     def solve_ik(self, T_world_tcp: np.ndarray, q_ref: np.ndarray) -> np.ndarray | None:

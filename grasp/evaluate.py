@@ -17,7 +17,7 @@ from grasp.camera import DEPTH_NOISE_MODELS
 from grasp.cell import Cell, SimObject, library_objects
 from grasp.perception import PERCEPTION_MODES, DetectorPerception, OraclePerception
 from grasp.report import write_failure_strip, write_report
-from grasp.trials import Recorder, graspable, protocol_plan, run_clutter, run_single, side_camera
+from grasp.trials import MIN_TIPPING_DEG, Recorder, graspable, protocol_plan, run_clutter, run_single, side_camera
 from synthgen import atomic
 from synthgen.errors import UserError
 from synthgen.progress import progress
@@ -26,8 +26,10 @@ PROTOCOL_VERSION = 1
 DEFAULT_WEIGHTS = Path("runs/train/best.pt")
 
 
-def setting_name(perception: str, depth_noise: str, quick: bool) -> str:
-    return f"{perception}-{depth_noise}" + ("-quick" if quick else "")
+def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | Path | None = None) -> str:
+    """``oracle-zed``, ``detector-none``, ``classical-none-quick`` (the OpenCV baseline as the detector)..."""
+    source = "classical" if perception == "detector" and str(weights) == "classical" else perception
+    return f"{source}-{depth_noise}" + ("-quick" if quick else "")
 
 
 def _weights_key(weights: Path) -> str:
@@ -42,8 +44,8 @@ def select_objects(objects: list[SimObject], stroke: float) -> tuple[list[SimObj
         if graspable(obj, stroke):
             usable.append(obj)
         else:
-            notes.append(f"{obj.name} ({obj.kind}): no resting pose has a top face narrower than the "
-                         f"{stroke * 1000:.0f} mm stroke")
+            notes.append(f"{obj.name} ({obj.kind}): no steady resting pose (tipping past "
+                         f"{MIN_TIPPING_DEG:.0f} deg) has a top face the {stroke * 1000:.0f} mm stroke can close across")
     return usable, notes
 
 
@@ -79,7 +81,7 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
     by_name = {o.name: o for o in objects}
     key["objects"] = sorted(f"{o.name}:{o.visual_file.parent.name}" for o in objects)
     plan = protocol_plan(objects, seed, quick)
-    folder = Path(out) / setting_name(perception, depth_noise, quick)
+    folder = Path(out) / setting_name(perception, depth_noise, quick, weights)
     trials = ([("single", i, [name], name, k) for i, (name, k) in enumerate(plan.single)]
               + [("clutter", i, names, kind, None) for i, (kind, names) in enumerate(plan.clutter)])
     recorder_camera = side_camera() if strips else None

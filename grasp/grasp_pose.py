@@ -38,6 +38,7 @@ LIFT_HEIGHT = 0.15        # m
 CLEARANCE_STEPS = (0.0, 0.005, 0.01, 0.02, 0.03)  # m: the margins tested around the finger pads
 ENOUGH_CLEARANCE = 0.02   # beyond this, more free space does not make a grasp better
 CYLINDER_YAWS = 12
+WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,7 @@ def _rectangle(centre_xy, axis_yaw, half_along, half_across) -> np.ndarray:
 
 
 def clearance(cell: Cell, face: Face3D, others: list[Face3D], yaw: float, opening: float, tip_z: float) -> float:
-    """The largest tested margin (m) around the finger pads (and palm) free of taller neighbours; -1 if none."""
+    """The largest tested margin (m) around the finger pads, palm and wrist free of taller neighbours; -1 if none."""
     g = cell.gripper
     width, thick, length = g.pad_size
     c = face.centre_world[:2]
@@ -135,6 +136,8 @@ def clearance(cell: Cell, face: Face3D, others: list[Face3D], yaw: float, openin
         parts = [(_rectangle(c + s * (opening / 2 + thick / 2) * direction, yaw, thick / 2 + margin,
                              width / 2 + margin), tip_z) for s in (1, -1)]
         parts.append((_rectangle(c, yaw, g.palm_size[1] / 2 + margin, g.palm_size[0] / 2 + margin), tip_z + length))
+        wrist = tip_z + length + g.palm_size[2]  # the UR5's wrist housings sit above the palm
+        parts.append((_rectangle(c, yaw, WRIST_HALF_SIZE + margin, WRIST_HALF_SIZE + margin), wrist))
         if any(o.top_z > bottom and polygon_iou(rect, o.polygon_xy) > 0 for rect, bottom in parts for o in others):
             break
         best = margin
@@ -149,9 +152,9 @@ def plan_grasp(cell: Cell, face: Face3D, others: list[Face3D]) -> GraspPlan | st
     opening = min(g.stroke, face.width + 2 * OPENING_MARGIN)
     depth = np.clip(DEPTH_FRACTION * face.top_z, 0.015, g.finger_length - 0.015)
     tip_z = max(face.top_z - depth, MIN_TIP_HEIGHT)
-    tallest = max([face.top_z] + [o.top_z for o in others])
-    pre_z = tallest + PRE_GRASP_HEIGHT
-    lift_z = tip_z + max(LIFT_HEIGHT, tallest + 0.05)
+    tallest_other = max([o.top_z for o in others], default=0.0)
+    pre_z = max(face.top_z, tallest_other) + PRE_GRASP_HEIGHT
+    lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
     if face.seen.shape == "ellipse":
         yaws = [2 * np.pi * k / CYLINDER_YAWS for k in range(CYLINDER_YAWS)]
     else:

@@ -23,22 +23,40 @@ IK_EVERY = 6           # straight-line moves solve IK every this many steps (40 
 
 @dataclass
 class ContactLog:
-    """Contacts of the robot seen during motions: (phase, robot link, other body), first time each."""
+    """Unwanted contacts seen during motions: (phase, what touched, other body), the first time each.
 
-    allowed: set[int] = field(default_factory=set)   # bodies the gripper may touch (the target)
-    events: list[tuple[str, int, int]] = field(default_factory=list)
+    The gripper may touch the ``allowed`` body (the target); once an object is ``carried``, its own
+    contacts with other objects count too (a carried box striking a can is a collision).
+    """
+
+    allowed: set[int] = field(default_factory=set)
+    carried: int | None = None
+    events: list[tuple[str, str, int]] = field(default_factory=list)
+
+    def _add(self, phase: str, part: str, body: int) -> None:
+        if (phase, part, body) not in self.events:
+            self.events.append((phase, part, body))
 
     def record(self, cell: Cell, phase: str) -> None:
-        seen = {(p, l, b) for p, l, b in self.events}
         for link, body in cell.robot_contacts():
-            if body in self.allowed and link in cell.finger_links | {cell.link["gripper_palm"]}:
-                continue
-            if (phase, link, body) not in seen:
-                self.events.append((phase, link, body))
-                seen.add((phase, link, body))
+            if not (body in self.allowed and link in cell.gripper_links):
+                self._add(phase, cell.link_name(link), body)
+        if self.carried is not None:
+            for body in cell.contacts_of(self.carried):
+                if body in cell.placed:
+                    self._add(phase, "carried object", body)
 
     def collided(self) -> bool:
         return bool(self.events)
+
+    def describe(self, cell: Cell) -> str:
+        """The first unwanted contact in words, e.g. "link5 touched chip_tube during descend"."""
+        if not self.events:
+            return ""
+        phase, part, body = self.events[0]
+        other = "the table" if body == cell.table else (cell.placed[body].obj.name if body in cell.placed
+                                                        else f"body {body}")
+        return f"{part} touched {other} during {phase}"
 
 
 def _smooth(n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -133,7 +133,7 @@ class DetectorPerception:
     name = "detector"
     colour_frames = None  # every frame
 
-    def __init__(self, weights, device: str = "cpu"):
+    def __init__(self, weights, device: str = "auto"):
         from detector.detect import load  # torch is imported only on this path
 
         self.model = load(weights, device=device)

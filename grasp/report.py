@@ -25,8 +25,8 @@ from synthgen import atomic
 PAPER = {"single_trials": 120, "clutter_groups": 20, "clutter_succeeded": 18,
          "note": "UR5, Robotiq 3-finger gripper, ZED camera; the two clutter failures came from depth "
                  "errors on glossy surfaces"}
-CSV_FIELDS = ("setting", "protocol", "group", "group_kind", "attempt", "object", "success", "reason",
-              "position_error_mm", "yaw_error_deg", "n_seen", "sim_s", "wall_s")
+CSV_FIELDS = ("setting", "protocol", "group", "group_kind", "attempt", "object", "success", "reason", "detail",
+              "position_error_mm", "yaw_error_deg", "grasp_x_m", "grasp_y_m", "n_seen", "sim_s", "wall_s")
 STRIP_HEIGHT = 192
 
 
@@ -57,8 +57,8 @@ def failure_strip(recorder: Recorder, attempt: Attempt) -> np.ndarray:
         panels.append(_caption(cv2.resize(image, (round(image.shape[1] * scale), STRIP_HEIGHT)), phase))
     strip = np.hstack(panels) if panels else np.zeros((STRIP_HEIGHT, 256, 3), np.uint8)
     footer = np.zeros((40, strip.shape[1], 3), np.uint8)
-    lines = (f"{attempt.protocol} {attempt.group}, attempt {attempt.attempt}: {attempt.object or '(no object)'}",
-             f"{attempt.reason}; grasp centre off by {attempt.position_error_mm:.1f} mm")
+    lines = (f"{attempt.protocol} {attempt.group}, attempt {attempt.attempt}: {attempt.object or '(no object)'}"
+             f" -- {attempt.reason}", attempt.detail)
     for k, text in enumerate(lines):
         cv2.putText(footer, text, (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 200, 255), 1, cv2.LINE_AA)
     return np.vstack([strip, footer])

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from grasp import motion
-from grasp.camera import look_at, render
+from grasp.camera import CellLighting, look_at, render
 from grasp.cell import HOME_Q, Cell, SimObject, face_extent, footprint_radius, top_down_tcp, top_face
 from grasp.grasp_pose import ENOUGH_CLEARANCE, GraspPlan, locate_face, plan_grasp
 from grasp.perception import Seen, capture_stream, face_outline_px, group_detections
@@ -33,15 +33,15 @@ from synthgen.geometry import angle_diff_deg
 from synthgen.scene import Camera
 
 FAILURE_REASONS = ("not detected", "unreachable", "collision", "slipped", "pose error")
-PROTOCOLS = ("single", "clutter")
 POSE_TOLERANCE_M = 0.015
 YAW_TOLERANCE_DEG = 15.0
 #: Where single objects are placed: polar band in front of the robot (m, rad about +x).
 SINGLE_REGION = ((0.36, 0.62), (-0.55, 0.55))
 #: Clutter: groups are scattered within a disc about a centre near (0.5, 0); it starts at this radius
-#: and grows by 15 % whenever 100 draws found no free place (large objects spread wider).
+#: and grows by 15 % whenever 50 draws found no free place (large objects spread wider).
 CLUTTER_RADIUS = 0.12
 CLUTTER_GAP = 0.02        # m between the footprint circles of neighbours
+MIN_TIPPING_DEG = 15.0   # poses that topple at a smaller tilt are left out (a box on its edge)
 GLOSSY_CYLINDER_P = 0.5   # share of cylinders with a glossy (metal) lid
 GLOSSY_BOX_P = 0.1        # share of boxes with a glossy (laminated) top
 
@@ -57,8 +57,11 @@ class Attempt:
     object: str               # ground-truth object the grasp aimed at ("" if it aimed at nothing)
     success: bool
     reason: str               # one of FAILURE_REASONS, "" on success
+    detail: str               # what went wrong, in words ("link5 touched chip_tube during descend")
     position_error_mm: float  # estimated vs true top-face centre (NaN if no grasp was planned)
     yaw_error_deg: float      # closing direction vs the true shorter side (boxes only, else NaN)
+    grasp_x_m: float          # planned grasp centre, world (NaN if none)
+    grasp_y_m: float
     n_seen: int               # faces perceived in this look
     sim_s: float              # simulated seconds of this attempt
     wall_s: float
@@ -103,13 +106,20 @@ def side_camera(width: int = 256, height: int = 192) -> Camera:
 # Placement
 
 
+def tipping_angle_deg(primitive, T_rest_mesh: np.ndarray) -> float:
+    """How far (deg) the object must tilt on its footprint before it falls over, in a resting pose."""
+    extent = np.abs(T_rest_mesh[:3, :3]) @ primitive.size_m  # bounding box in the rest frame
+    return float(np.degrees(np.arctan2(min(extent[0], extent[1]), extent[2])))
+
+
 def rest_poses(obj: SimObject, stroke: float) -> list[tuple[np.ndarray, float]]:
-    """The object's resting poses whose top face the gripper can close across, with probabilities."""
+    """The object's resting poses worth a trial, with probabilities: the gripper can close across the top
+    face, and the pose is steady (tips over only past ``MIN_TIPPING_DEG``)."""
     out = []
     for pose in obj.primitive.stable_poses:
         T = np.asarray(pose["T_rest_mesh"], float)
         face = top_face(obj.primitive, T)
-        if face is None or face_extent(face)[1] > stroke - 0.03:
+        if face is None or face_extent(face)[1] > stroke - 0.03 or tipping_angle_deg(obj.primitive, T) < MIN_TIPPING_DEG:
             continue
         out.append((T, float(pose["probability"])))
     if obj.kind == "cylinder":
@@ -142,51 +152,69 @@ def _in_view(cell: Cell, face: dict, T_world_obj: np.ndarray, margin_px: float =
 
 
 def sample_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool,
-                  tries: int = 1000) -> list[np.ndarray]:
-    """``T_world_obj`` for each object: a resting pose, a yaw and a place in reach and in view, apart."""
-    poses = []
-    for obj in objects:
-        options = rest_poses(obj, cell.gripper.stroke)
-        p = np.array([w for _, w in options])
-        T_rest = options[rng.choice(len(options), p=p / p.sum())][0]
-        poses.append((T_rest, footprint_radius(obj.primitive, T_rest)))
-    centre = np.array([0.50, 0.0]) + rng.uniform(-0.04, 0.04, 2)
-    placed: list[tuple[np.ndarray, float]] = []
-    out = []
-    spread = CLUTTER_RADIUS
-    for obj, (T_rest, radius) in zip(objects, poses):
-        for k in range(tries):
-            if clutter:
-                spread *= 1.15 if k and k % 100 == 0 else 1.0
-                r, a = spread * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
-                xy = centre + r * np.array([np.cos(a), np.sin(a)])
-            else:
-                (r0, r1), (a0, a1) = SINGLE_REGION
-                r, a = rng.uniform(r0, r1), rng.uniform(a0, a1)
-                xy = r * np.array([np.cos(a), np.sin(a)])
-            yaw = rng.uniform(-np.pi, np.pi)
-            if any(np.linalg.norm(xy - q) < radius + rq + CLUTTER_GAP for q, rq in placed):
-                continue
-            T = np.eye(4)
-            c, s = np.cos(yaw), np.sin(yaw)
-            T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-            T[:2, 3] = xy
-            T_world_obj = T @ T_rest
-            face = top_face(obj.primitive, T_world_obj)
-            top = T_world_obj[:3, :3] @ np.asarray(face["centre"], float) + T_world_obj[:3, 3]
-            if not _in_view(cell, face, T_world_obj) or not _reachable(cell, top):
-                continue
-            placed.append((xy, radius))
-            out.append(T_world_obj)
-            break
+                  tries: int = 300, restarts: int = 20) -> list[np.ndarray]:
+    """``T_world_obj`` for each object: a resting pose, a yaw and a place in reach and in view, apart.
+
+    The largest footprints are placed first; when an object finds no place in ``tries`` draws, the
+    whole layout is drawn again (at most ``restarts`` times).
+    """
+    for _ in range(restarts):
+        poses = []
+        for obj in objects:
+            options = rest_poses(obj, cell.gripper.stroke)
+            p = np.array([w for _, w in options])
+            T_rest = options[rng.choice(len(options), p=p / p.sum())][0]
+            poses.append((T_rest, footprint_radius(obj.primitive, T_rest)))
+        centre = np.array([0.50, 0.0]) + rng.uniform(-0.04, 0.04, 2)
+        placed: list[tuple[np.ndarray, float]] = []
+        out: dict[int, np.ndarray] = {}
+        spread = CLUTTER_RADIUS
+        for i in sorted(range(len(objects)), key=lambda i: -poses[i][1]):
+            T_world_obj = _free_place(cell, objects[i], *poses[i], placed, rng, clutter, centre, spread, tries)
+            if T_world_obj is None:
+                break
+            out[i] = T_world_obj
+            spread = max(spread, float(np.linalg.norm(placed[-1][0] - centre)))
         else:
-            raise RuntimeError(f"no free reachable place for {obj.name} after {tries} tries")
-    return out
+            return [out[i] for i in range(len(objects))]
+    raise RuntimeError(f"no layout of {', '.join(o.name for o in objects)} in reach and view after {restarts} draws")
+
+
+def _free_place(cell: Cell, obj: SimObject, T_rest: np.ndarray, radius: float, placed: list, rng, clutter: bool,
+                centre: np.ndarray, spread: float, tries: int) -> np.ndarray | None:
+    """One object's pose clear of the ``placed`` footprints (appended to them), or None."""
+    for k in range(tries):
+        if clutter:
+            spread *= 1.15 if k and k % 50 == 0 else 1.0
+            r, a = spread * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
+            xy = centre + r * np.array([np.cos(a), np.sin(a)])
+        else:
+            (r0, r1), (a0, a1) = SINGLE_REGION
+            r, a = rng.uniform(r0, r1), rng.uniform(a0, a1)
+            xy = r * np.array([np.cos(a), np.sin(a)])
+        yaw = rng.uniform(-np.pi, np.pi)
+        if any(np.linalg.norm(xy - q) < radius + rq + CLUTTER_GAP for q, rq in placed):
+            continue
+        T = np.eye(4)
+        c, s = np.cos(yaw), np.sin(yaw)
+        T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+        T[:2, 3] = xy
+        T_world_obj = T @ T_rest
+        face = top_face(obj.primitive, T_world_obj)
+        top = T_world_obj[:3, :3] @ np.asarray(face["centre"], float) + T_world_obj[:3, 3]
+        if _in_view(cell, face, T_world_obj) and _reachable(cell, top):
+            placed.append((xy, radius))
+            return T_world_obj
+    return None
 
 
 def populate(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool) -> list[int]:
-    """Reset the cell, place ``objects`` (glossy ones drawn too) and let them settle; their body ids."""
+    """Reset the cell, draw the light, place ``objects`` (glossy ones drawn too) and let them settle.
+
+    Returns their body ids.
+    """
     cell.reset()
+    cell.lighting = CellLighting.sample(rng)
     uids = []
     for obj, T in zip(objects, sample_layout(cell, objects, rng, clutter)):
         glossy = rng.random() < (GLOSSY_CYLINDER_P if obj.kind == "cylinder" else GLOSSY_BOX_P)
@@ -255,36 +283,50 @@ def _drop_lost(cell: Cell) -> None:
         cell.remove_object(uid)
 
 
+def choose_plan(plans: list[GraspPlan], failed_xy: list[np.ndarray]) -> GraspPlan:
+    """Which face to grasp first: one not failed at before, then the freest, then the tallest.
+
+    Taking tall objects first keeps the palm and wrist above the shorter neighbours that remain.
+    """
+    def key(p: GraspPlan):
+        fresh = all(np.linalg.norm(p.face.centre_world[:2] - xy) > 0.03 for xy in failed_xy)
+        return fresh, min(p.clearance, ENOUGH_CLEARANCE), p.face.top_z, p.face.seen.score
+
+    return max(plans, key=key)
+
+
 def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Generator, recorder: Recorder,
-                 protocol: str, group: int, group_kind: str, attempt: int) -> Attempt:
-    """Look, choose the freest reachable face, grasp it and carry it to the handover pose."""
+                 protocol: str, group: int, group_kind: str, attempt: int,
+                 failed_xy: list[np.ndarray] = ()) -> Attempt:
+    """Look, choose a face (:func:`choose_plan`), grasp it and carry it to the handover pose."""
     wall0, steps0 = time.perf_counter(), cell.steps
     nan = float("nan")
     recorder.start(attempt)
+    plan, target, errors, n_seen = None, "", (nan, nan), 0
 
-    def row(success: bool, reason: str, obj: str = "", errors=(nan, nan), n_seen: int = 0) -> Attempt:
-        return Attempt(protocol, group, group_kind, attempt, obj, success, reason, errors[0], errors[1], n_seen,
-                       (cell.steps - steps0) * cell.time_step, time.perf_counter() - wall0)
+    def row(success: bool, reason: str, detail: str = "") -> Attempt:
+        xy = plan.face.centre_world[:2] if plan is not None else (nan, nan)
+        return Attempt(protocol, group, group_kind, attempt, target, success, reason, detail, errors[0], errors[1],
+                       float(xy[0]), float(xy[1]), n_seen, (cell.steps - steps0) * cell.time_step,
+                       time.perf_counter() - wall0)
 
     stream = capture_stream(cell, depth_noise, rng, colour_frames=perception.colour_frames)
     seen = group_detections(perception.detect_stream(cell, stream))
+    n_seen = len(seen)
     recorder.top(stream.colour_bgr[0], seen)
     if not seen:
         return row(False, "not detected")
     faces = [f for f in (locate_face(cell.camera, s, stream.depth_m) for s in seen) if f is not None]
     if not faces:
-        return row(False, "pose error", n_seen=len(seen))
+        return row(False, "pose error", "no valid depth on any seen face")
     plans = [p for p in (plan_grasp(cell, f, [o for o in faces if o is not f]) for f in faces)
              if not isinstance(p, str)]
     if not plans:
-        return row(False, "unreachable", n_seen=len(seen))
-    plan = max(plans, key=lambda p: (min(p.clearance, ENOUGH_CLEARANCE), p.face.seen.score))
+        return row(False, "unreachable", "no face has a grasp with IK solutions that the gripper spans")
+    plan = choose_plan(plans, list(failed_xy))
     uid = _aimed_at(cell, plan)
+    target = cell.placed[uid].obj.name if uid is not None else ""
     errors = _pose_errors(cell, plan, uid)  # against the pose the plan was made for, before anything moves
-    name = cell.placed[uid].obj.name if uid is not None else ""
-
-    def failed(reason: str) -> Attempt:
-        return row(False, reason, name, errors, len(seen))
 
     log = motion.ContactLog(allowed={uid} if uid is not None else set())
     cell.command_gripper(plan.opening)
@@ -292,31 +334,36 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     recorder.side(cell, "pre-grasp")
     if log.collided():
         _retreat(cell)
-        return failed("collision")
+        return row(False, "collision", log.describe(cell))
     if not motion.move_linear(cell, plan.T_world_tcp, log, "descend"):
         _retreat(cell)
-        return failed("unreachable")
+        return row(False, "unreachable", "IK lost the straight descent")
     recorder.side(cell, "grasp")
     if log.collided():
+        detail = log.describe(cell)
         _retreat(cell)
-        return failed("collision")
+        return row(False, "collision", detail)
     motion.close_gripper(cell, log)
+    log.carried = uid
     lifted = motion.move_linear(cell, plan.T_lift, log, "lift")
     motion.move_joints(cell, HOME_Q, log, "carry")
     cell.settle(0.3)
     recorder.side(cell, "handover")
     held = uid is not None and lifted and _held(cell, uid)
+    detail = log.describe(cell)
     if held:
         cell.remove_object(uid)  # handed over
     motion.open_gripper(cell, cell.gripper.stroke, motion.ContactLog(), duration_s=0.2)
     _drop_lost(cell)
-    if log.collided():
-        return failed("collision")
+    if detail:
+        return row(False, "collision", detail)
     if held:
-        return row(True, "", name, errors, len(seen))
+        return row(True, "")
     pos_err, yaw_err = errors
-    bad_pose = uid is None or pos_err > 1000 * POSE_TOLERANCE_M or yaw_err > YAW_TOLERANCE_DEG  # NaN compares False
-    return failed("pose error" if bad_pose else "slipped")
+    if uid is None or pos_err > 1000 * POSE_TOLERANCE_M or yaw_err > YAW_TOLERANCE_DEG:  # NaN compares False
+        return row(False, "pose error", "aimed at no object" if uid is None else
+                   f"grasp centre off by {pos_err:.1f} mm, yaw by {yaw_err:.1f} deg")
+    return row(False, "slipped", "not between the fingers at the handover")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -351,7 +398,7 @@ def protocol_plan(objects: list[SimObject], seed: int, quick: bool, placements: 
         pool = pools[kind] or pools["mixed"]
         for _ in range(count):
             n = int(rng.integers(3, 6)) if not quick else 3
-            clutter.append((kind, list(rng.choice(pool, size=n, replace=len(pool) < n))))
+            clutter.append((kind, [str(x) for x in rng.choice(pool, size=n, replace=len(pool) < n)]))
     return Plan(single, clutter)
 
 
@@ -372,9 +419,13 @@ def run_clutter(cell: Cell, objects: list[SimObject], index: int, kind: str, per
     rng = np.random.default_rng([seed, 1, index])
     populate(cell, objects, rng, clutter=True)
     attempts = []
+    failed_xy = []
     while cell.placed and len(attempts) < len(objects) + 2:
-        a = attempt_pick(cell, perception, depth_noise, rng, recorder, "clutter", index, kind, len(attempts))
+        a = attempt_pick(cell, perception, depth_noise, rng, recorder, "clutter", index, kind, len(attempts),
+                         failed_xy)
         attempts.append(a)
+        if not a.success and a.grasp_x_m == a.grasp_x_m:
+            failed_xy.append(np.array([a.grasp_x_m, a.grasp_y_m]))
         if a.reason == "not detected":
             break
     return attempts

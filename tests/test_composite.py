@@ -128,9 +128,11 @@ def test_blends_change_only_the_sprite_window(blend):
     outside = np.ones((120, 160), bool)
     outside[max(origin[1], 0):origin[1] + h, max(origin[0], 0):origin[0] + w] = False
     assert np.array_equal(image[outside], background[outside])
-    inside = p.silhouette[:, : 160 - origin[0]]
+    # The object keeps its own colour away from its edge in every mode (Poisson cloning alone would
+    # take the background's low frequencies and could wash a plain object out).
+    interior = cv2.erode(p.silhouette.astype(np.uint8), np.ones((9, 9), np.uint8))[:, : 160 - origin[0]] > 0
     window = image[origin[1]:origin[1] + h, origin[0]:160]
-    assert np.abs(window[inside].astype(int) - background[origin[1]:origin[1] + h, origin[0]:160][inside]).mean() > 5
+    assert np.abs(window[interior].astype(int) - (40, 40, 220)).mean() < 8
     if blend == "none":  # hard edges: every pixel is the background's or the sprite's colour
         changed = np.any(image != background, axis=2)
         assert np.all(image[changed] == (40, 40, 220))

@@ -53,9 +53,9 @@ def rendered8(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def trained(rendered8, tmp_path_factory) -> Path:
-    """The cpu preset trained 100 steps (batch 8 = the whole set) at 160x160, without augmentation."""
+    """The cpu preset trained 60 steps (batch 8 = the whole set) at 160x160, without augmentation."""
     out = tmp_path_factory.mktemp("run")
-    train(rendered8, preset="cpu", out=out, epochs=100, batch=8, img=160, lr=1e-2, burn_in=20, augment=False)
+    train(rendered8, preset="cpu", out=out, epochs=60, batch=8, img=160, lr=2e-2, burn_in=10, augment=False)
     return out
 
 
@@ -68,14 +68,14 @@ def test_cpu_preset_overfits_eight_rendered_images(rendered8, trained, tmp_path)
     assert set(written) == EVAL_KEYS and written["fps"] > 0
     assert cv2.imread(str(tmp_path / "eval" / "pr.png")) is not None
     log = (trained / "log.csv").read_text().splitlines()
-    assert len(log) == 101 and log[0].startswith("epoch,iterations,lr,loss")
+    assert len(log) == 61 and log[0].startswith("epoch,iterations,lr,loss")
     assert cv2.imread(str(trained / "curves.png")) is not None
 
 
 def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
     ckpt = load_checkpoint(trained / "last.pt")
     assert ckpt["class_names"] == ["ellipse", "rectangle"] and ckpt["config"]["img"] == 160
-    assert ckpt["anchors"].shape == (18, 3) and ckpt["epoch"] == 100
+    assert ckpt["anchors"].shape == (18, 3) and ckpt["epoch"] == 60
     image = cv2.imread(str(next((rendered8 / "images" / "train").iterdir())))
     first, second = load(trained / "last.pt", "cpu").detect(image), load(trained / "best.pt", "cpu").detect(image)
     assert first and all(d.shape in ("ellipse", "rectangle") and d.rbox.shape == (5,) for d in first)

@@ -29,7 +29,8 @@ def shapely_iou(p, q):
 def random_pairs(rng, n):
     def boxes():
         w = rng.uniform(2, 80, n)
-        return np.stack([rng.uniform(0, 100, n), rng.uniform(0, 100, n), w, w * rng.uniform(0.1, 1, n), rng.uniform(-90, 90, n)], 1)
+        h = w * rng.uniform(0.1, 1, n)
+        return np.stack([rng.uniform(0, 100, n), rng.uniform(0, 100, n), w, h, rng.uniform(-90, 90, n)], 1)
 
     a, b = boxes(), boxes()
     close = rng.random(n) < 0.5  # half of the pairs overlap: b is a jittered a, by 0.01% to 30%
@@ -159,15 +160,35 @@ def test_ellipse_iou_numpy_and_torch_match_shapely():
     np.testing.assert_allclose(matrix.numpy(), expected_matrix, atol=1e-4)
 
 
-def test_ellipse_polygon_error_bound():
-    """The claimed accuracy (< 1e-3 at n = 32, < 1e-4 at n = 64), near-identical pairs included."""
+def test_ellipse_iou_accuracy_on_hard_pairs():
+    """The documented accuracy (< 1e-4 at n = 32, rounding level at n = 64) on hard pairs: size
+    ratios up to 300, eccentric ellipses, centres near the other's boundary, near-coincident pairs."""
     rng = np.random.default_rng(5)
-    a, b = (torch.tensor(x) for x in random_pairs(rng, 1000))
-    b[:10] = a[:10]
-    fine = torch.tensor([g.ellipse_iou(x, y, n=4096) for x, y in zip(a.numpy(), b.numpy())])
-    assert (fine[:10] == 1).all() and (fine > 0.99).sum() > 20
-    assert (g.ellipse_iou_pairwise(a, b, n=32) - fine).abs().max() < 1e-3
-    assert (g.ellipse_iou_pairwise(a, b, n=64) - fine).abs().max() < 1e-4
+    n = 120
+
+    def boxes():
+        w = 10 ** rng.uniform(0, 2.5, n)
+        h = w * 10 ** rng.uniform(-1.3, 0, n)
+        return np.stack([rng.uniform(0, 100, n), rng.uniform(0, 100, n), w, h, rng.uniform(-90, 90, n)], 1)
+
+    a, b = boxes(), boxes()
+    t = rng.uniform(0, 2 * np.pi, n)
+    e_u, e_v = g.rbox_axes(a)
+    radial = rng.uniform(0.5, 1.3, n)
+    along_u, along_v = radial * np.cos(t) * a[:, 2] / 2, radial * np.sin(t) * a[:, 3] / 2
+    b[:, :2] = a[:, :2] + along_u[:, None] * e_u + along_v[:, None] * e_v
+    b[:20] = a[:20] + rng.normal(0, 1e-3, (20, 5))  # nearly coincident
+    fine = [Point(0.0, 0.0).buffer(1.0, quad_segs=2048)]
+
+    def ellipse(r):
+        return affinity.translate(affinity.rotate(affinity.scale(fine[0], r[2] / 2, r[3] / 2), r[4]), r[0], r[1])
+
+    expected = np.array([shapely_iou(ellipse(x), ellipse(y)) for x, y in zip(a, b)])
+    assert (expected > 0.99).sum() >= 15 and (expected < 0.05).sum() > 10
+    ta, tb = torch.tensor(a), torch.tensor(b)
+    for first, second in ((ta, tb), (tb, ta)):
+        assert np.abs(g.ellipse_iou_pairwise(first, second, n=32).numpy() - expected).max() < 1e-4
+        assert np.abs(g.ellipse_iou_pairwise(first, second, n=64).numpy() - expected).max() < 1e-6
 
 
 # --- NMS ---------------------------------------------------------------------------------------------
@@ -202,7 +223,8 @@ def test_rotated_nms_equals_naive_greedy_nms(shape, to_shapely):
         boxes, scores = clustered_candidates(rng, n, 12)
         expected = naive_nms(boxes, scores, threshold, to_shapely)
         assert 12 <= len(expected) < n
-        got = g.rotated_nms(torch.tensor(boxes, dtype=torch.float32), torch.tensor(scores), threshold, shape, block=block)
+        boxes_t = torch.tensor(boxes, dtype=torch.float32)
+        got = g.rotated_nms(boxes_t, torch.tensor(scores), threshold, shape, block=block)
         assert got.dtype == torch.long
         assert got.tolist() == expected
 

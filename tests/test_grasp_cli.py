@@ -56,7 +56,7 @@ def test_quick_oracle_eval_writes_report_and_csv_and_resumes(library, tmp_path):
     assert "single 3/3" in result.output and "clutter groups 1/1" in result.output
     report = (out / "report.md").read_text()
     assert "| oracle-none-quick | 3/3 (100.0 %)" in report
-    assert "tray (box): no resting pose" in report  # too wide for the gripper: left out, said so
+    assert "tray (box): no steady resting pose" in report  # too wide for the gripper: left out, said so
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 3 + 3 and all(r["success"] == "True" for r in rows)
     assert {r["protocol"] for r in rows} == {"single", "clutter"}

@@ -340,15 +340,15 @@ class BackgroundSet:
         if not folder.is_dir():
             raise UserError(f"backgrounds folder {folder} does not exist: create it with "
                             f"'synthgen backgrounds demo --out {folder}' or 'synthgen backgrounds import PATH'")
-        usable = []
+        usable, broken = [], []
         for p in image_files(folder):
-            if cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
-                warn(f"skipping background {p}: not a readable image")
-            else:
-                usable.append(p)
+            (broken if cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None else usable).append(p)
         if not usable:
-            raise UserError(f"no readable background images in {folder}: add photos with "
+            found = f" ({len(broken)} unreadable)" if broken else ""
+            raise UserError(f"no readable background images in {folder}{found}: add photos with "
                             f"'synthgen backgrounds import PATH' or run 'synthgen backgrounds demo --out {folder}'")
+        for p in broken:
+            warn(f"skipping background {p}: not a readable image")
         return cls(tuple(usable))
 
     def load(self, index: int) -> np.ndarray:
@@ -381,5 +381,6 @@ def sample_background(backgrounds: BackgroundSet, size: tuple[int, int], rng: np
     flip = int(rng.integers(4))                              # none, vertical, horizontal, both
     if flip:
         crop = cv2.flip(crop, {1: 0, 2: 1, 3: -1}[flip])
-    interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
-    return cv2.resize(crop, (width, height), interpolation=interp)
+    # Bilinear even when shrinking: crops shrink by at most 1/0.4 on imported (<= 720 px) photos, and the
+    # area filter would cost more than the rest of an image's compositing.
+    return cv2.resize(crop, (width, height), interpolation=cv2.INTER_LINEAR)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 
+from synthgen.dataset.ray_backend import DEFAULT_CHUNK
 from synthgen.errors import UserError
 
 
@@ -55,9 +56,14 @@ def _size(text: str) -> tuple[int, int]:
               help="off: render every object of every image (the naive pipeline; same output).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)
 @click.option("--overwrite", is_flag=True, help="Delete an existing dataset in --out and start over.")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: --workers processes here; ray: tasks on a Ray cluster (same output; pip install -e .[ray]).")
+@click.option("--ray-address", default=None,
+              help="Ray cluster to join: auto | ray://HOST:PORT (default: start a local Ray instance on all cores).")
+@click.option("--ray-chunk", type=int, default=DEFAULT_CHUNK, show_default=True, help="Images per Ray task.")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, no_augment, appearance, image_format, split,
-               min_visible, viewpoints, sprite_cache, cache_dir, overwrite):
+               min_visible, viewpoints, sprite_cache, cache_dir, overwrite, backend, ray_address, ray_chunk):
     """Render a labelled dataset: sprites of the mesh library composited on backgrounds."""
     from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
     from synthgen.dataset.writer import render
@@ -69,7 +75,10 @@ def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height
         max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
         image_format=image_format, split=parse_split(split), min_visible=min_visible, viewpoints=viewpoints,
         sprite_cache=sprite_cache == "on", cache_dir=cache_dir)
-    summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite)
+    from synthgen.dataset.ray_backend import select_backend
+
+    summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite,
+                     backend=select_backend(backend, ray_address, ray_chunk))
     counts = summary["counts"]
     click.echo(f"wrote {counts['images']} images with {sum(counts['per_class'].values())} labels to {out} "
                f"({', '.join(f'{k}: {v}' for k, v in counts['per_class'].items()) or 'no labels'})")

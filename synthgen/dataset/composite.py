@@ -24,6 +24,7 @@ from synthgen.geometry import affine_similarity, transform_rbox
 
 BLEND_MODES = ("none", "feather", "poisson", "motion")
 MARGIN_PX = 8  # room around a prepared sprite for feathering and motion blur
+POISSON_GRID_PX = 48  # the Poisson membrane is solved on a grid at most this many pixels across
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,8 +139,14 @@ def _motion(bgra: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def _poisson(image: np.ndarray, p: Prepared, origin: tuple[int, int]) -> None:
     """Poisson (seamless) cloning of the sprite into ``image`` in place (OpenCV's normal clone).
 
-    The destination is the sprite's whole canvas, padded by reflection where it leaves the image, so an
-    object cut by the border is cloned like any other; only the in-image part is written back.
+    The clone differs from plain pasting by a membrane: the harmonic function that takes the seam's
+    colour difference to zero across the object. Being smooth, it is solved on a grid at most
+    ``POISSON_GRID_PX`` across and upsampled (an exact solve on a 200 px sprite costs 20 ms).
+    Normal cloning takes the object's low frequencies from the background, which can wash a plain
+    object out entirely (a grey ball on grey wood: a label nobody could see), so the membrane is applied
+    in a band inside the silhouette's edge -- where the seam would be -- and fades out over a quarter of
+    the silhouette's inradius (at least 3 px). The destination is the sprite's whole canvas, padded by
+    reflection where it leaves the image, so an object cut by the border is cloned like any other.
     """
     height, width = image.shape[:2]
     h, w = p.silhouette.shape
@@ -147,19 +154,26 @@ def _poisson(image: np.ndarray, p: Prepared, origin: tuple[int, int]) -> None:
     pad = (max(0, -y0), max(0, y0 + h - height), max(0, -x0), max(0, x0 + w - width))
     crop = image[max(0, y0):min(height, y0 + h), max(0, x0):min(width, x0 + w)]
     dst = cv2.copyMakeBorder(crop, *pad, cv2.BORDER_REFLECT101)
-    alpha = p.bgra[..., 3:4]
-    src = np.clip(np.divide(p.bgra[..., :3], alpha, out=np.zeros_like(p.bgra[..., :3]), where=alpha > 0) * 255,
-                  0, 255).astype(np.uint8)
+    pasted = p.bgra[..., :3] * 255.0 + dst.astype(np.float32) * (1.0 - p.bgra[..., 3:4])
     mask = p.silhouette.astype(np.uint8) * 255
-    bx, by, bw, bh = cv2.boundingRect(mask[1:-1, 1:-1])      # OpenCV ignores the outermost ring
+    factor = max(1, math.ceil(max(h, w) / POISSON_GRID_PX))
+    size = (max(3, w // factor), max(3, h // factor))
+    src_small = cv2.resize(np.clip(np.rint(pasted), 0, 255).astype(np.uint8), size, interpolation=cv2.INTER_AREA)
+    dst_small = cv2.resize(dst, size, interpolation=cv2.INTER_AREA)
+    mask_small = np.where(cv2.resize(mask, size, interpolation=cv2.INTER_AREA) >= 128, 255, 0).astype(np.uint8)
+    bx, by, bw, bh = cv2.boundingRect(mask_small[1:-1, 1:-1])  # OpenCV ignores the outermost ring
     if bw == 0 or bh == 0:
         return
     centre = (bx + 1 + bw // 2, by + 1 + bh // 2)
-    cloned = cv2.seamlessClone(src, dst, mask, centre, cv2.NORMAL_CLONE)
+    cloned = cv2.seamlessClone(src_small, dst_small, mask_small.copy(), centre, cv2.NORMAL_CLONE)  # writes the mask
+    membrane = cv2.resize(cloned.astype(np.float32) - src_small, (w, h), interpolation=cv2.INTER_LINEAR)
+    inside = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+    fade = 1.0 - np.clip(inside / max(3.0, 0.25 * float(inside.max())), 0.0, 1.0)
+    out = np.clip(np.rint(pasted + membrane * (fade * p.silhouette)[..., None]), 0, 255).astype(np.uint8)
     window = _window(origin, (h, w), (width, height))
     if window is not None:
         img_win, local_win = window
-        image[img_win] = cloned[local_win]
+        image[img_win] = out[local_win]
 
 
 def _paste(image: np.ndarray, owner: np.ndarray, index: int, p: Prepared, origin: tuple[int, int],

@@ -101,6 +101,7 @@ def export(out: Path, format: str) -> list[Path]:
         if format == "dota":
             link = out / "dota" / split / "images"
             if not link.is_symlink():
+                link.parent.mkdir(parents=True, exist_ok=True)
                 os.symlink(Path("..", "..", "images", split), link)
     if format == "yolo-obb":
         splits = [s for s, doc in docs.items() if doc["images"]]

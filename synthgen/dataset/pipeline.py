@@ -27,6 +27,13 @@ from synthgen.dataset.backgrounds import BackgroundSet, sample_background
 from synthgen.dataset.composite import BLEND_MODES, composite, place, prepare
 from synthgen.dataset.config import RenderConfig
 from synthgen.errors import UserError
+from synthgen.meshes import LibraryEntry, load_library
+from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
+from synthgen.render.lighting import sample_lighting
+from synthgen.render.renderer import load_asset
+from synthgen.render.sprites import Sprite, SpriteCache, render_sprite, sample_stable_pose
+from synthgen.render.viewpoints import Viewpoint, fibonacci_viewpoints
+from synthgen.scene import Appearance, Lighting
 
 MAX_RESCALE = 1.2  # a sprite is pasted at 1/1.2 .. 1.2 times its rendered size
 
@@ -35,9 +42,9 @@ MAX_RESCALE = 1.2  # a sprite is pasted at 1/1.2 .. 1.2 times its rendered size
 class BankEntry:
     """One view of one object: everything that decides its sprite."""
 
-    viewpoint: object   # synthgen.render.viewpoints.Viewpoint
-    lighting: object    # synthgen.scene.Lighting
-    appearance: object  # synthgen.scene.Appearance
+    viewpoint: Viewpoint
+    lighting: Lighting
+    appearance: Appearance
     stable_pose: int
 
 
@@ -46,20 +53,18 @@ def _name_seed(name: str) -> int:
     return int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "little")
 
 
-def view_bank(config: RenderConfig, name: str, stable_pose_probabilities: list[float]) -> list[BankEntry]:
-    """The ``config.viewpoints`` views of object ``name``, drawn from ``default_rng([seed, name])`` alone."""
-    from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
-    from synthgen.render.lighting import sample_lighting
-    from synthgen.render.viewpoints import fibonacci_viewpoints
+def view_bank(config: RenderConfig, entry: LibraryEntry) -> list[BankEntry]:
+    """The ``config.viewpoints`` views of library ``entry``, drawn from ``default_rng([seed, name])`` alone.
 
-    rng = np.random.default_rng([config.seed, _name_seed(name)])
-    viewpoints = fibonacci_viewpoints(config.viewpoints, config.view_spec, rng)
-    p = np.asarray(stable_pose_probabilities, dtype=float)
+    Objects on a table are mostly placed, not dropped: half the views rest in the canonical pose (a can
+    upright, a box on its largest face), the others in a pose drawn with the drop model's probabilities.
+    """
+    rng = np.random.default_rng([config.seed, _name_seed(entry.name)])
     bank = []
-    for viewpoint in viewpoints:
+    for viewpoint in fibonacci_viewpoints(config.viewpoints, config.view_spec, rng):
         lighting = sample_lighting(rng)
         appearance = FIXED_APPEARANCE if config.appearance == "fixed" else sample_appearance(rng)
-        pose = int(rng.choice(len(p), p=p / p.sum()))
+        pose = 0 if rng.random() < 0.5 else sample_stable_pose(entry.primitive, rng)
         bank.append(BankEntry(viewpoint, lighting, appearance, pose))
     return bank
 
@@ -68,7 +73,7 @@ def view_bank(config: RenderConfig, name: str, stable_pose_probabilities: list[f
 class Inputs:
     """The checked inputs of a render: library entries and usable backgrounds."""
 
-    entries: tuple
+    entries: tuple[LibraryEntry, ...]
     backgrounds: BackgroundSet
 
 
@@ -76,30 +81,23 @@ class ImageMaker:
     """Makes images of one configuration (one per worker process: it holds sprites and backgrounds)."""
 
     def __init__(self, config: RenderConfig, inputs: Inputs | None = None):
-        from synthgen.render.renderer import RenderAsset
-        from synthgen.render.sprites import SpriteCache
-
         self.config = config
         self.inputs = inputs or self.check_inputs(config)
         self.camera = config.camera_model
         self.names = [e.name for e in self.inputs.entries]
-        self.banks = {e.name: view_bank(config, e.name, [p["probability"] for p in e.primitive.stable_poses])
-                      for e in self.inputs.entries}
+        self.banks = {e.name: view_bank(config, e) for e in self.inputs.entries}
         if config.sprite_cache:
             self.cache = SpriteCache(config.cache_dir, config.meshes, self.camera,
                                      memory_items=len(self.names) * config.viewpoints)
         else:
             self.cache = None
-            self.assets = {e.name: RenderAsset(e.name, e.load_mesh(), e.primitive.texture)
-                           for e in self.inputs.entries}
+            self.assets = {e.name: load_asset(e) for e in self.inputs.entries}
             self.primitives = {e.name: e.primitive for e in self.inputs.entries}
 
     @staticmethod
     def check_inputs(config: RenderConfig) -> Inputs:
         """Meshes and backgrounds exist, and every object fits the image at the largest distance (nearer
         views may be cut by the border: visibility decides their labels). Raises :class:`UserError`."""
-        from synthgen.meshes.library import load_library
-
         if not config.meshes.is_dir():
             raise UserError(f"meshes folder {config.meshes} does not exist: build it with 'synthgen meshes demo' "
                             "or import scans with 'synthgen meshes add PATH'")
@@ -119,13 +117,11 @@ class ImageMaker:
                                 "more, or use a wider camera")
         return Inputs(entries, BackgroundSet.scan(config.backgrounds))
 
-    def sprite(self, name: str, k: int):
+    def sprite(self, name: str, k: int) -> Sprite:
         """The sprite of bank entry ``k`` of object ``name`` (cached, or rendered now with the cache off)."""
         entry = self.banks[name][k]
         if self.cache is not None:
             return self.cache.get(name, entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose)
-        from synthgen.render.sprites import render_sprite
-
         return render_sprite(self.assets[name], self.primitives[name], self.camera, entry.viewpoint,
                              entry.lighting, entry.appearance, entry.stable_pose)
 

@@ -20,6 +20,7 @@ import platform
 import shlex
 import shutil
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from synthgen import __version__, atomic
@@ -30,6 +31,7 @@ from synthgen.progress import progress
 
 RUN_FILE = ".synthgen-render.json"
 RECORDS = "records"
+CHUNK = 8  # images per task handed to a worker
 
 
 def record_path(out: Path, index: int) -> Path:
@@ -71,7 +73,10 @@ def _prepare_out(config: RenderConfig, command: str, overwrite: bool) -> Path:
         previous = json.loads(run_file.read_text())
         if overwrite:
             for p in contents:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink()
         elif previous["fingerprint"] != config.fingerprint():
             changed = sorted(k for k in config.fingerprint() if previous["fingerprint"].get(k) != config.fingerprint()[k])
             raise UserError(f"--out {out} was rendered by a different command (it differs in {', '.join(changed)}): "
@@ -80,8 +85,16 @@ def _prepare_out(config: RenderConfig, command: str, overwrite: bool) -> Path:
         try:
             atomic.write_json(run_file, {"fingerprint": config.fingerprint(), "command": command})
         except OSError as exc:
-            raise UserError(f"cannot write to --out {out}: {exc.strerror}; choose a writable folder") from None
+            raise _write_error(exc, out) from None
     return out
+
+
+def _write_error(exc: OSError, out: Path) -> UserError:
+    """The one-line message for a failed write into OUT."""
+    if exc.errno == errno.ENOSPC:
+        return UserError(f"disk full while writing {out}: free some space, then re-run the same command "
+                         "to resume (finished images are kept)")
+    return UserError(f"cannot write to --out {out}: {exc.strerror}; choose a writable folder")
 
 
 def _remove_stale_temporaries(out: Path) -> None:
@@ -107,21 +120,37 @@ def _init_worker(config: RenderConfig, inputs, single_core: bool) -> None:
     _MAKER = ImageMaker(config, inputs)
 
 
-def _write_one(index: int) -> int:
-    """Make image ``index`` and write it, then its record; returns the index."""
-    image_bytes, record = _MAKER.make(index)
-    out = _MAKER.config.out
+def write_image(maker, index: int) -> None:
+    """Make image ``index`` with ``maker`` (an ImageMaker) and write it, then its record: the one per-image
+    step of every backend (this module's process pool and :mod:`synthgen.dataset.ray_backend`)."""
+    image_bytes, record = maker.make(index)
+    out = maker.config.out
     atomic.write_bytes(out / "images" / record["split"] / record["file_name"], image_bytes)
     atomic.write_json(record_path(out, index), record, indent=None)
-    return index
+
+
+def _write_one(index: int) -> None:
+    """Make image ``index`` and write it, then its record."""
+    write_image(_MAKER, index)
+
+
+def _write_chunk(indices: list[int]) -> int:
+    for index in indices:
+        _write_one(index)
+    return len(indices)
 
 
 def _pending(config: RenderConfig) -> list[int]:
     return [i for i in range(config.n) if not record_path(config.out, i).is_file()]
 
 
-def render(config: RenderConfig, command: str | None = None, overwrite: bool = False) -> dict:
-    """Render the dataset of ``config`` into ``config.out`` (resuming a previous run); return dataset.json."""
+def render(config: RenderConfig, command: str | None = None, overwrite: bool = False, backend=None) -> dict:
+    """Render the dataset of ``config`` into ``config.out`` (resuming a previous run); return dataset.json.
+
+    ``backend``: ``None`` for this machine's process pool (``config.workers``), or a callable
+    ``backend(config, todo, bar)`` that writes images ``todo`` with :func:`write_image` and advances the
+    progress ``bar`` (:class:`synthgen.dataset.ray_backend.RayBackend`); the same bytes either way.
+    """
     from synthgen.dataset.pipeline import ImageMaker
 
     inputs = ImageMaker.check_inputs(config)  # meshes, backgrounds, sizes: fail before OUT is touched
@@ -134,24 +163,23 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
             bar = progress(total=config.n, desc="render", unit="img")
             bar.update(config.n - len(todo))
             with bar:
-                if config.workers == 1:
+                if backend is not None:
+                    backend(config, todo, bar)
+                elif config.workers == 1:
                     _init_worker(config, inputs, single_core=False)
                     for index in todo:
                         _write_one(index)
                         bar.update()
                 else:
-                    ctx = multiprocessing.get_context("spawn")
-                    with ctx.Pool(config.workers, initializer=_init_worker,
-                                  initargs=(config, inputs, True)) as pool:
-                        for _ in pool.imap_unordered(_write_one, todo, chunksize=4):
-                            bar.update()
+                    chunks = [todo[k:k + CHUNK] for k in range(0, len(todo), CHUNK)]
+                    with ProcessPoolExecutor(config.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_init_worker, initargs=(config, inputs, True)) as pool:
+                        for done in as_completed([pool.submit(_write_chunk, c) for c in chunks]):
+                            bar.update(done.result())
         return _assemble(config)
     except OSError as exc:
-        if exc.errno == errno.ENOSPC:
-            raise UserError(f"disk full while writing {out}: free some space, then re-run the same command "
-                            "to resume (finished images are kept)") from None
-        if exc.errno in (errno.EACCES, errno.EROFS, errno.EPERM):
-            raise UserError(f"cannot write to {out}: {exc.strerror}; choose a writable --out") from None
+        if exc.errno in (errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EPERM, errno.ENOTDIR):
+            raise _write_error(exc, out) from None
         raise
 
 

@@ -19,6 +19,10 @@ Conventions
   (the ellipse is inscribed in its rbox); ``angle`` is the direction of the major axis.
 * Angle symmetry: a rectangle's angle has period 180 deg, a square's 90 deg, a circle's any.
 * Conic: a symmetric 3x3 ``C`` with ``x^T C x = 0`` for homogeneous pixel points ``x = (u, v, 1)``.
+  Conics this package returns have unit Frobenius norm and ``x^T C x < 0`` inside the ellipse.
+* Maps of pixels: a 2x3 affine or 3x3 homography ``A`` acts as ``new = A @ (u, v, 1)``.
+* IoU and NMS: IoU of rectangles is exact; of ellipses, exact up to rounding (see ``iou_torch``).
+  NMS drops a box whose IoU with a kept, higher-scoring box is strictly above the threshold.
 """
 
 from synthgen.geometry.affine import (

@@ -82,7 +82,7 @@ def transform_conic(C, A):
 
 
 def ellipse_to_polygon(rbox, n=64, area_preserving=False):
-    """``n`` points ``(n, 2)`` (or ``(N, n, 2)``) on the ellipse of ``rbox``, in rbox corner order sense.
+    """``n`` points ``(n, 2)`` (or ``(N, n, 2)``) on the ellipse of ``rbox``, clockwise on screen.
 
     Vertices sit at equal steps of the eccentric anomaly ``t`` (``c + a cos t e_u + b sin t e_v``,
     starting on the +``e_u`` end of the major axis), so the polygon is the ellipse's inscribed

@@ -52,10 +52,11 @@ def rbox_iou(a, b):
     return polygon_iou(rbox_to_polygon(a), rbox_to_polygon(b))
 
 
-def ellipse_iou(a, b, n=512):
-    """IoU of the two ellipses inscribed in rboxes ``a`` and ``b``: error about 1e-7 at ``n = 512``.
+def ellipse_iou(a, b, n=128):
+    """IoU of the two ellipses inscribed in rboxes ``a`` and ``b`` (exact arcs and crossings, float64).
 
-    ``a`` is exact, ``b`` an ``n``-gon with its slivers (see :mod:`synthgen.geometry.iou_torch`).
+    One pair of :func:`synthgen.geometry.iou_torch.ellipse_iou_pairwise`, whose module docstring
+    gives the method and its accuracy.
     """
     import torch
 

@@ -6,18 +6,19 @@ where it is axis-aligned. Exact up to rounding, with no sorting and fixed-size a
 ``_rect_intersection_area`` for nearly parallel and collinear edges).
 
 Ellipses: IoU is unchanged by an affine map, so map ellipse ``a`` onto the unit disk and ellipse
-``b`` with it; ``b`` becomes an ellipse, taken as its inscribed ``n``-gon. The area of a disk and a
-polygon is exact in closed form: the sum over polygon edges ``p -> q`` of the signed area of
-triangle ``(0, p, q)`` within the disk (chord parts inside, circular sectors outside). The slivers
-between the polygon's edges and the ellipse arcs have one known area each (affine image of a
-circular segment) and are added in proportion to the part of their chord inside the disk, which is
-exact for identical ellipses. Only ``b``'s boundary is approximated: the IoU error is below 1e-3 at
-``n = 32``, 1e-4 at ``n = 64`` and 1e-7 at ``n = 512`` (IoU near 1 included).
+``b`` with it. The overlap of the disk and ``b`` is a sum over ``n`` arcs of ``b``: each arc's fan
+triangle ``(0, arc)`` keeps a circular sector where the arc is outside the disk and the exact arc
+integral where it is inside. The crossings are found on each arc's chord and refined on the arc by
+Newton's method, so the result is exact unless an arc crosses the circle twice between chord
+crossings it cannot see (near-tangent pairs, coarse ``n``): against shapely on 2048-gons, with
+size ratios up to 300 and near-coincident pairs, the IoU error is below 1e-4 at ``n = 32`` and at
+rounding level from ``n = 64`` (the default; NMS uses 32).
 
 Work is done in the boxes' own frames, so float32 keeps its precision far from the image origin;
 coordinates are kept as separate x and y arrays (torch reduces tiny trailing dimensions slowly).
-Pairs whose axis-aligned bounding boxes miss each other are never sent to a kernel. These functions compute values for NMS, evaluation and anchor matching; they are not
-meant for back-propagation.
+Pairs whose axis-aligned bounding boxes miss each other are never sent to a kernel. These
+functions compute values for NMS, evaluation and anchor matching; they are not meant for
+back-propagation.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def _rect_intersection_area(a, b):
 
 
 def _ellipse_intersection_area(a, b, n):
-    """Area of overlap of ellipses ``a[k]`` and ``b[k]``, both exact up to the crossings' refinement.
+    """Area of overlap of the ellipses of rboxes ``a[k]`` and ``b[k]`` (``(P, 5)``, or broadcastable).
 
     In a's frame scaled to the unit disk, b is ``x(t) = c + A cos t + B sin t``, cut into ``n`` arcs
     at equal steps of ``t``. Each arc contributes the part of its fan triangle ``(0, arc)`` inside
@@ -146,44 +147,58 @@ def _ellipse_intersection_area(a, b, n):
     zero = torch.zeros_like(ee)
     s1 = torch.where(meets, (-pe - root) / ee, zero).clamp(0, 1)
     s2 = torch.where(meets, (-pe + root) / ee, zero).clamp(0, 1)
-    # Inside part [t1, t2] of each arc: the chord's, then refined where it is not an arc end.
-    t1, t2 = t + s1 * step, t + s2 * step
-    refine = ((s1 > 0) & (s1 < 1)) | ((s2 > 0) & (s2 < 1))
-    rows, cols = refine.nonzero(as_tuple=True)
-    if rows.numel():
+    # Arcs whose chord lies wholly inside (s = 0..1) or outside count whole: the arc integral, or
+    # the sector. The few the circle crosses (about 4 per pair) are refined on the arc itself.
+    cross_ab, cross_cb, cross_ca = Ax * By - Ay * Bx, cx * By - cy * Bx, cx * Ay - cy * Ax
+    cos_next, sin_next = torch.cos(t + step), torch.sin(t + step)
+    whole_arc = cross_ab * step + cross_cb * (sin_next - sin_t) + cross_ca * (cos_next - cos_t)
+    whole_sector = torch.atan2(px * qy - py * qx, px * qx + py * qy)
+    inside = (s1 == 0) & (s2 == 1)
+    area = 0.5 * torch.where(inside, whole_arc, whole_sector)  # per arc, unit-disk frame
+    inner1, inner2 = (s1 > 0) & (s1 < 1), (s2 > 0) & (s2 < 1)
+    flat = (inner1 | inner2).view(-1).nonzero().squeeze(1)
+    if flat.numel():
+        rows, cols = flat // n, flat % n
         geom = [v[rows, 0] for v in (cx, cy, Ax, Ay, Bx, By)]
-        lo, hi = t[cols], t[cols] + step
+        lo = t[cols]
+        hi = lo + step
 
         def on_arc(tau):
             c, s = torch.cos(tau), torch.sin(tau)
             x = geom[0] + geom[2] * c + geom[4] * s
             y = geom[1] + geom[3] * c + geom[5] * s
-            return x, y, -geom[2] * s + geom[4] * c, -geom[3] * s + geom[5] * c
+            return x, y, c, s, -geom[2] * s + geom[4] * c, -geom[3] * s + geom[5] * c
 
         def newton(tau):
             for _ in range(3):
-                x, y, dx_, dy_ = on_arc(tau)
-                slope = 2 * (x * dx_ + y * dy_)
-                safe = torch.where(slope.abs() > tiny, slope, torch.ones_like(slope))
-                tau = torch.where(slope.abs() > tiny, tau - (x * x + y * y - 1) / safe, tau)
+                x, y, _, _, vx, vy = on_arc(tau)
+                slope = 2 * (x * vx + y * vy)
+                ok = slope.abs() > tiny
+                tau = torch.where(ok, tau - (x * x + y * y - 1) / torch.where(ok, slope, torch.ones_like(slope)), tau)
                 tau = torch.minimum(torch.maximum(tau, lo), hi)
             return tau
 
-        r1 = torch.where((s1[rows, cols] > 0) & (s1[rows, cols] < 1), newton(t1[rows, cols]), t1[rows, cols])
-        r2 = torch.where((s2[rows, cols] > 0) & (s2[rows, cols] < 1), newton(t2[rows, cols]), t2[rows, cols])
+        def crossing(s):
+            s = s.view(-1)[flat]
+            end = torch.where(s > 0.5, hi, lo)
+            return torch.where((s > 0) & (s < 1), newton(lo + s * step), end)
+
+        r1, r2 = crossing(s1), crossing(s2)
         r1, r2 = torch.minimum(r1, r2), torch.maximum(r1, r2)
-        mx, my, _, _ = on_arc((r1 + r2) / 2)
+        mx, my, _, _, _, _ = on_arc((r1 + r2) / 2)
         empty = mx * mx + my * my > 1  # the chord dipped into the disk, the arc does not
-        t1[rows, cols] = torch.where(empty, lo, r1)
-        t2[rows, cols] = torch.where(empty, lo, r2)
-    c1, n1, c2, n2 = torch.cos(t1), torch.sin(t1), torch.cos(t2), torch.sin(t2)
-    x1, y1 = cx + Ax * c1 + Bx * n1, cy + Ay * c1 + By * n1
-    x2, y2 = cx + Ax * c2 + Bx * n2, cy + Ay * c2 + By * n2
-    sector_in = torch.atan2(px * y1 - py * x1, px * x1 + py * y1)
-    sector_out = torch.atan2(x2 * qy - y2 * qx, x2 * qx + y2 * qy)
-    arc = (Ax * By - Ay * Bx) * (t2 - t1) + (cx * By - cy * Bx) * (n2 - n1) + (cx * Ay - cy * Ax) * (c2 - c1)
-    area_unit = (0.5 * (sector_in + sector_out + arc)).sum(-1).abs()
-    return area_unit / (kx * ky)
+        r1, r2 = torch.where(empty, lo, r1), torch.where(empty, lo, r2)
+        x1, y1, c1, n1, _, _ = on_arc(r1)
+        x2, y2, c2, n2, _, _ = on_arc(r2)
+        p_x, p_y = px.view(-1)[flat], py.view(-1)[flat]
+        q_x, q_y = qx.view(-1)[flat], qy.view(-1)[flat]
+        part = (
+            torch.atan2(p_x * y1 - p_y * x1, p_x * x1 + p_y * y1)
+            + cross_ab[rows, 0] * (r2 - r1) + cross_cb[rows, 0] * (n2 - n1) + cross_ca[rows, 0] * (c2 - c1)
+            + torch.atan2(x2 * q_y - y2 * q_x, x2 * q_x + y2 * q_y)
+        )
+        area.view(-1)[flat] = 0.5 * part
+    return area.sum(-1).abs() / (kx * ky)
 
 
 class _Shape(NamedTuple):
@@ -206,7 +221,10 @@ def _ellipse(n):
         a, b = r[:, 2] / 2, r[:, 3] / 2
         return torch.stack([torch.hypot(a * c, b * s), torch.hypot(a * s, b * c)], -1)
 
-    return _Shape(lambda a, b: _ellipse_intersection_area(a, b, n), lambda r: (math.pi / 4) * r[:, 2] * r[:, 3], half_extent)
+    def area(r):
+        return (math.pi / 4) * r[:, 2] * r[:, 3]
+
+    return _Shape(lambda a, b: _ellipse_intersection_area(a, b, n), area, half_extent)
 
 
 def _pairwise(a, b, shape):
@@ -214,8 +232,9 @@ def _pairwise(a, b, shape):
     out = a.new_zeros(a.shape[0])
     for start in range(0, a.shape[0], _PAIR_CHUNK):
         sa, sb = a[start : start + _PAIR_CHUNK], b[start : start + _PAIR_CHUNK]
-        inter = shape.intersection(sa, sb)
-        union = shape.area(sa) + shape.area(sb) - inter
+        area_a, area_b = shape.area(sa), shape.area(sb)
+        inter = torch.where((area_a > 0) & (area_b > 0), shape.intersection(sa, sb), torch.zeros_like(area_a))
+        union = area_a + area_b - inter
         out[start : start + _PAIR_CHUNK] = torch.where(
             union > 0, inter / union.clamp(min=torch.finfo(a.dtype).tiny), torch.zeros_like(inter)
         )
@@ -278,12 +297,12 @@ def rbox_iou_matrix(a, b):
 
 
 def ellipse_iou_pairwise(a, b, n=64):
-    """IoU ``(N,)`` of the ellipses inscribed in rboxes ``a[k]`` and ``b[k]`` (error < 1e-4 at n = 64)."""
+    """IoU ``(N,)`` of the ellipses inscribed in rboxes ``a[k]`` and ``b[k]``; ``n`` arcs (see above)."""
     return _pairwise(*_check_pairwise(a, b), _ellipse(n))
 
 
 def ellipse_iou_matrix(a, b, n=64):
-    """IoU ``(N, M)`` of every ellipse of ``a (N, 5)`` with every one of ``b (M, 5)`` (error < 1e-4 at n = 64)."""
+    """IoU ``(N, M)`` of every ellipse of ``a (N, 5)`` with every one of ``b (M, 5)``; ``n`` arcs (see above)."""
     a = _as_rboxes(a, "a")
     return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), _ellipse(n))
 

@@ -1,0 +1,130 @@
+"""Dataset benchmark: images/s of ``synthgen render`` with the sprite cache warm and with it off (the naive
+pipeline: every object of every image rendered), both 640x480 JPEG, 1-6 objects, 2 workers, in the same
+run; the cold start; and how exact labels stay once sprites are scaled and moved into an image.
+
+Rates are marginal: (n_large - n_small) / (t_large - t_small) for two runs of each pipeline, so worker
+start-up and COCO assembly (reported on their own) do not dilute them.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench import Row
+from synthgen.dataset.backgrounds import demo_backgrounds, image_files
+from synthgen.dataset.composite import prepare
+from synthgen.dataset.config import RenderConfig
+from synthgen.dataset.writer import render
+from synthgen.geometry import transform_rbox
+from synthgen.render.camera import make_camera
+from synthgen.render.exactness import MARK_LIGHTING, face_accuracy, marked_object
+from synthgen.render.labels import FaceLabel
+from synthgen.render.sprites import Sprite, render_sprite
+from synthgen.render.viewpoints import ViewSpec, sample_viewpoint
+from synthgen.scene import Appearance
+
+ROOT = Path(__file__).resolve().parents[1]
+VIEWPOINTS = 16  # per object: the bank the cold start renders (the per-image cost does not depend on it)
+WARM = (100, 1100)
+NAIVE = (4, 28)
+COLD = 400
+
+
+def _inputs(tmp: Path) -> tuple[Path, Path, str]:
+    """The project's mesh library and backgrounds, or demo ones built here when those folders are empty."""
+    from synthgen.meshes import load_library
+    from synthgen.meshes.demo import demo
+
+    meshes, backgrounds, what = ROOT / "meshes", ROOT / "backgrounds", "meshes/"
+    if not (meshes.is_dir() and load_library(meshes)):
+        meshes, what = tmp / "meshes", "the demo library"
+        demo(meshes)
+    if not (backgrounds.is_dir() and image_files(backgrounds)):
+        backgrounds = tmp / "backgrounds"
+        demo_backgrounds(backgrounds, n=8)
+    return meshes, backgrounds, f"{len(load_library(meshes))} objects of {what}"
+
+
+def _timed_render(config: RenderConfig) -> float:
+    t0 = time.perf_counter()
+    render(config)
+    return time.perf_counter() - t0
+
+
+def _rate(config: RenderConfig, sizes: tuple[int, int], out: Path) -> tuple[float, float]:
+    """(images/s marginal, intercept s) from two runs of ``sizes`` images."""
+    t = [_timed_render(config.replace(n=n, out=out / f"n{n}")) for n in sizes]
+    rate = (sizes[1] - sizes[0]) / (t[1] - t[0])
+    return rate, t[0] - sizes[0] / rate
+
+
+def _pasted_accuracy(kind: str, dims: dict, n: int, rng: np.random.Generator) -> list:
+    """Label accuracy of marked sprites after the compositor's scale and sub-pixel move (0.83-1.2x).
+
+    The warped sprite (premultiplied, so coverage interpolates linearly) is measured against the label
+    moved by the same map, exactly as :func:`synthgen.render.exactness.face_accuracy` measures renders.
+    """
+    asset, primitive = marked_object(kind, dims)
+    camera = make_camera()
+    results = []
+    for _ in range(n):
+        sprite = render_sprite(asset, primitive, camera, sample_viewpoint(ViewSpec.parse("20:90", "0.4:1.2"), rng),
+                               MARK_LIGHTING, Appearance())
+        if not sprite.faces:
+            continue
+        scale = math.exp(rng.uniform(-1, 1) * math.log(1.2))
+        p = prepare(sprite, scale, 1.0, rng)
+        alpha = p.bgra[..., 3:4]
+        rgb = np.divide(p.bgra[..., 2::-1], alpha, out=np.zeros_like(p.bgra[..., :3]), where=alpha > 0)
+        rgba = np.clip(np.rint(np.concatenate([rgb, alpha], axis=2) * 255), 0, 255).astype(np.uint8)
+        face = sprite.faces[0]
+        A = p.A_local_sprite
+        moved = FaceLabel(face.name, face.shape, transform_rbox(face.rbox, A), face.polygon_px @ A[:, :2].T + A[:, 2],
+                          None, p.face_masks[0], face.area_px * scale**2)
+        pasted = Sprite(sprite.object, sprite.kind, rgba, np.zeros(rgba.shape[:2], np.float32), (moved,),
+                        sprite.distance_m, sprite.K, (0, 0))
+        results.append(face_accuracy(pasted, face.name))
+    return results
+
+
+def run() -> list[Row]:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-dataset-") as tmp:
+        tmp = Path(tmp)
+        meshes, backgrounds, what = _inputs(tmp)
+        config = RenderConfig(meshes=meshes, backgrounds=backgrounds, out=tmp / "out", n=1, seed=0, workers=2,
+                              viewpoints=VIEWPOINTS, cache_dir=tmp / "sprites")
+        cold = _timed_render(config.replace(n=COLD, out=tmp / "cold"))
+        sprites = len(list((tmp / "sprites").rglob("*.npz")))
+        warm_rate, warm_start = _rate(config, WARM, tmp / "warm")
+        naive_rate, _ = _rate(config.replace(sprite_cache=False), NAIVE, tmp / "naive")
+    setting = f"640x480 JPEG, 1-6 objects, 2 workers, {what}"
+    rows += [
+        Row("images/s, default pipeline, sprite cache warm", warm_rate, "img/s",
+            f"{setting}; target >= 150; marginal over {WARM[1] - WARM[0]} images"),
+        Row("images/s, --sprite-cache off (naive: every object rendered)", naive_rate, "img/s",
+            f"same settings, same run; marginal over {NAIVE[1] - NAIVE[0]} images"),
+        Row("speed-up of the sprite cache", warm_rate / naive_rate, "x", "target >= 10x"),
+        Row(f"cold start: {COLD} images from an empty sprite cache", cold, "s",
+            f"renders {sprites} of the {VIEWPOINTS} views x objects bank on the way"),
+        Row("worker start-up + COCO assembly per run", warm_start, "s", "intercept of the warm runs"),
+    ]
+    for kind, dims in (("cylinder", {"radius": 0.04, "height": 0.1}), ("box", {"extents": [0.12, 0.08, 0.05]})):
+        results = _pasted_accuracy(kind, dims, 40, np.random.default_rng([5, len(kind)]))
+        centre = np.array([r.centre_error_px for r in results])
+        size = np.abs(np.array([[r.major_error_px, r.minor_error_px] for r in results])).max(axis=1)
+        iou = np.array([r.iou for r in results])
+        rows += [
+            Row(f"pasted {kind} top: centre error median", float(np.median(centre)), "px",
+                f"p95 {np.percentile(centre, 95):.3f}, max {centre.max():.3f} px over {len(results)} sprites "
+                "scaled 0.83-1.2x and moved by sub-pixel amounts (render-only figures: bench render)"),
+            Row(f"pasted {kind} top: size error p95", float(np.percentile(size, 95)), "px", f"max {size.max():.3f} px"),
+            Row(f"pasted {kind} top: IoU pixels vs label, min", float(iou.min()), "",
+                f"median {np.median(iou):.4f}, p5 {np.percentile(iou, 5):.4f}"),
+        ]
+    return rows

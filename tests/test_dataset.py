@@ -1,0 +1,278 @@
+"""``synthgen render`` end to end on small images: determinism across workers and with the sprite cache off,
+resume after ``kill -9``, refusal of another command, pycocotools and ``validate``, export round trips,
+the contact sheet, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from synthgen.cli import main
+from synthgen.dataset import writer
+from synthgen.dataset.backgrounds import demo_backgrounds
+from synthgen.dataset.config import RenderConfig
+from synthgen.dataset.export import export, read_dota, read_yolo_obb
+from synthgen.dataset.sheet import COLOURS_BGR, show
+from synthgen.dataset.validate import validate
+from synthgen.errors import UserError
+from synthgen.geometry import angle_diff_deg, angle_period, rbox_to_polygon
+from synthgen.meshes.canonical import stable_poses
+from synthgen.meshes.primitive import Primitive, labelled_faces
+
+SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.35:0.7", viewpoints=5,
+             objects_per_image=(1, 4), split=(0.6, 0.2, 0.2))
+CLI_SMALL = ["--camera", "custom", "--width", "160", "--height", "120", "--fx", "150", "--distance", "0.35:0.7",
+             "--viewpoints", "5", "--objects-per-image", "1:4", "--split", "0.6:0.2:0.2"]
+
+
+def _write_object(library: Path, name: str, kind: str, dims: dict, mesh: trimesh.Trimesh, top_rgb) -> None:
+    """A library object written directly in the primitive.json schema (no scan fitting needed)."""
+    colours = np.tile([150, 150, 160, 255], (len(mesh.faces), 1))
+    colours[mesh.face_normals[:, 2] > 0.9, :3] = top_rgb
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=colours.astype(np.uint8))
+    folder = library / name
+    folder.mkdir(parents=True)
+    mesh.export(folder / "mesh.glb")
+    primitive = Primitive(name, kind, dims, labelled_faces(kind, dims), stable_poses(kind, dims), 0.2, 0.99)
+    (folder / "primitive.json").write_text(json.dumps(primitive.to_json()))
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("inputs")
+    can = trimesh.creation.cylinder(radius=0.035, height=0.1, sections=64)
+    can.apply_translation([0, 0, 0.05])
+    _write_object(root / "meshes", "can", "cylinder", {"radius": 0.035, "height": 0.1}, can, (220, 40, 40))
+    box = trimesh.creation.box((0.12, 0.08, 0.05))
+    box.apply_translation([0, 0, 0.025])
+    _write_object(root / "meshes", "box", "box", {"extents": [0.12, 0.08, 0.05]}, box, (240, 200, 30))
+    demo_backgrounds(root / "backgrounds", n=4, size=(200, 150))
+    return root
+
+
+def _config(inputs, out, **changes) -> RenderConfig:
+    fields = dict(SMALL, meshes=inputs / "meshes", backgrounds=inputs / "backgrounds", out=out, n=24, seed=3,
+                  cache_dir=inputs / "cache")
+    fields.update(changes)
+    return RenderConfig(**fields)
+
+
+def _tree(out: Path) -> dict[str, bytes]:
+    """Every file of a dataset folder by relative path; dataset.json without its (differing) command."""
+    files = {}
+    for p in sorted(out.rglob("*")):
+        if p.is_file() and p.name != writer.RUN_FILE:
+            data = p.read_bytes()
+            if p.name == "dataset.json":
+                record = json.loads(data)
+                record.pop("command")
+                data = json.dumps(record).encode()
+            files[str(p.relative_to(out))] = data
+    return files
+
+
+@pytest.fixture(scope="module")
+def dataset(inputs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "one"
+    writer.render(_config(inputs, out))
+    return out
+
+
+def test_any_worker_count_and_the_naive_pipeline_give_the_same_bytes(inputs, dataset, tmp_path):
+    reference = _tree(dataset)
+    assert sum(k.startswith("images/") for k in reference) == 24
+    two = tmp_path / "two"
+    writer.render(_config(inputs, two, workers=2))
+    assert _tree(two) == reference
+    naive = tmp_path / "naive"
+    writer.render(_config(inputs, naive, sprite_cache=False))  # renders every object of every image afresh
+    assert _tree(naive) == reference
+    other_seed = tmp_path / "seed4"
+    writer.render(_config(inputs, other_seed, seed=4))
+    assert _tree(other_seed)["images/train/000000.jpg"] != reference["images/train/000000.jpg"]
+
+
+def test_resume_after_kill_9_ends_byte_identical(inputs, tmp_path):
+    out = tmp_path / "killed"
+    n = 40
+    command = [str(Path(sys.executable).parent / "synthgen"), "render", "--meshes", str(inputs / "meshes"),
+               "--backgrounds", str(inputs / "backgrounds"), "--out", str(out), "-n", str(n), "--seed", "3",
+               "--workers", "2", "--sprite-cache", "off", *CLI_SMALL]
+    env = dict(os.environ, SYNTHGEN_QUIET="1")
+    proc = subprocess.Popen(command, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list((out / "records").glob("*.json"))) < 6 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its workers, mid-run
+        proc.wait()
+    done = len(list((out / "records").glob("*.json")))
+    assert 6 <= done < n, "the run must be killed part-way"
+    assert not (out / "dataset.json").exists()
+    (out / "images" / "train" / ".000001.x1.tmp.jpg").write_bytes(b"half")  # what a kill mid-write leaves
+    (out / "records" / ".000002.x2.tmp.json").write_bytes(b"{")
+    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    reference = tmp_path / "reference"
+    writer.render(_config(inputs, reference, n=n))
+    assert _tree(out) == _tree(reference)
+    assert json.loads((out / "dataset.json").read_text())["command"].startswith("synthgen render --meshes")
+
+
+def test_another_command_is_refused_and_overwrite_starts_over(inputs, tmp_path):
+    out = tmp_path / "ds"
+    writer.render(_config(inputs, out, n=6))
+    with pytest.raises(UserError, match="different command.*seed"):
+        writer.render(_config(inputs, out, n=6, seed=9))
+    writer.render(_config(inputs, out, n=6, workers=2))  # same output, other worker count: resumes (no-op)
+    writer.render(_config(inputs, out, n=6, seed=9), overwrite=True)
+    fresh = tmp_path / "fresh"
+    writer.render(_config(inputs, fresh, n=6, seed=9))
+    assert _tree(out) == _tree(fresh)
+    stranger = tmp_path / "stranger"
+    stranger.mkdir()
+    (stranger / "notes.txt").write_text("mine")
+    with pytest.raises(UserError, match="not empty"):
+        writer.render(_config(inputs, stranger, n=6), overwrite=True)
+    assert (stranger / "notes.txt").read_text() == "mine"
+
+
+def test_coco_files_load_in_pycocotools_and_validate(dataset, tmp_path):
+    from pycocotools.coco import COCO
+
+    report = validate(dataset)
+    assert report.problems == [] and report.images == 24 and report.annotations > 10
+    doc = json.loads((dataset / "annotations" / "instances_train.json").read_text())
+    coco = COCO(str(dataset / "annotations" / "instances_train.json"))
+    assert len(coco.getImgIds()) == len(doc["images"]) == 14  # 0.6 of 24, largest remainder
+    assert {c["name"]: c["id"] for c in doc["categories"]} == {"ellipse": 1, "rectangle": 2}
+    assert set(doc["images"][0]) == {"id", "file_name", "width", "height", "camera"}
+    assert set(doc["images"][0]["camera"]) == {"fx", "fy", "cx", "cy"}
+    ann = doc["annotations"][0]
+    assert set(ann) == {"id", "image_id", "category_id", "bbox", "area", "iscrowd", "segmentation", "rbox",
+                        "shape", "object", "visibility"}
+    assert {a["object"] for a in doc["annotations"]} <= {"can", "box"}
+    assert all(0.6 <= a["visibility"] <= 1.0 for a in doc["annotations"])
+    summary = json.loads((dataset / "dataset.json").read_text())
+    assert summary["seed"] == 3 and summary["counts"]["images"] == 24
+    assert sum(summary["counts"]["per_class"].values()) == report.annotations
+    # a corrupt image and an out-of-bounds label are found
+    broken = tmp_path / "broken"
+    shutil.copytree(dataset, broken)
+    (broken / "images" / "val" / "000015.jpg").write_bytes(b"not a jpeg")
+    doc["annotations"][0]["rbox"][0] = 500.0
+    (broken / "annotations" / "instances_train.json").write_text(json.dumps(doc))
+    problems = validate(broken).problems
+    assert any("000015.jpg does not decode" in p for p in problems)
+    assert any("centre" in p for p in problems)
+    result = CliRunner().invoke(main, ["validate", str(broken)])
+    assert result.exit_code == 2 and "problems" in result.stderr
+
+
+def test_export_round_trips(dataset):
+    export(dataset, "dota")
+    export(dataset, "yolo-obb")
+    checked = 0
+    for split in ("train", "val", "test"):
+        doc = json.loads((dataset / "annotations" / f"instances_{split}.json").read_text())
+        assert (dataset / "dota" / split / "images").resolve() == (dataset / "images" / split).resolve()
+        for im in doc["images"]:
+            anns = [a for a in doc["annotations"] if a["image_id"] == im["id"]]
+            stem = Path(im["file_name"]).stem
+            dota = read_dota(dataset / "dota" / split / "labelTxt" / f"{stem}.txt")
+            yolo = read_yolo_obb(dataset / "labels" / split / f"{stem}.txt", im["width"], im["height"])
+            assert len(dota) == len(yolo) == len(anns)
+            for a, (d_name, d_rbox), (y_name, y_rbox) in zip(anns, dota, yolo):
+                assert d_name == y_name == a["shape"]
+                rbox = np.array(a["rbox"])
+                period = angle_period(a["shape"], rbox[2], rbox[3])
+                np.testing.assert_allclose(d_rbox[:4], rbox[:4], atol=2e-3)
+                assert abs(angle_diff_deg(d_rbox[4], rbox[4], period)) < 0.05
+                corners = rbox_to_polygon(rbox)
+                if corners.min() >= -0.5 and corners[:, 0].max() <= im["width"] - 0.5 and \
+                        corners[:, 1].max() <= im["height"] - 0.5:  # YOLO-OBB clips boxes cut by the border
+                    np.testing.assert_allclose(y_rbox[:4], rbox[:4], atol=2e-3)
+                    assert abs(angle_diff_deg(y_rbox[4], rbox[4], period)) < 0.05
+                    checked += 1
+    assert checked > 5
+    yaml = (dataset / "yolo-obb.yaml").read_text().splitlines()
+    assert f'path: "{dataset.resolve()}"' in yaml and 'train: "images/train"' in yaml
+    assert yaml[-3:] == ["names:", "  0: ellipse", "  1: rectangle"]
+
+
+def test_contact_sheet_draws_both_shapes(dataset, tmp_path):
+    sheet = show(dataset, 9, tmp_path / "sheet.png")
+    image = cv2.imread(str(sheet))
+    assert image.shape == (3 * 240, 3 * 320, 3)
+    for colour in COLOURS_BGR.values():
+        assert np.all(image == colour, axis=2).sum() > 20
+
+
+def _one_line_error(args) -> str:
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    return lines[0]
+
+
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(inputs, tmp_path):
+    out = tmp_path / "out"
+    base = ["render", "--out", str(out), "-n", "4", *CLI_SMALL]
+    good = ["--meshes", str(inputs / "meshes"), "--backgrounds", str(inputs / "backgrounds")]
+    (tmp_path / "empty").mkdir()
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "a.jpg").write_bytes(b"\xff\xd8 truncated")
+    cases = {
+        "does not exist": ["--meshes", str(tmp_path / "nope"), "--backgrounds", str(inputs / "backgrounds")],
+        "no objects": ["--meshes", str(tmp_path / "empty"), "--backgrounds", str(inputs / "backgrounds")],
+        "backgrounds folder": ["--meshes", str(inputs / "meshes"), "--backgrounds", str(tmp_path / "nope")],
+        "no readable background": ["--meshes", str(inputs / "meshes"), "--backgrounds", str(corrupt)],
+        "larger than MAX": [*good, "--elevation", "60:30"],
+        "out of range": [*good, "--elevation", "0:120"],
+        "spans": [*good, "--fx", "900", "--distance", "0.2:0.3"],
+        "--objects-per-image": [*good, "--objects-per-image", "5:2"],
+        "--split": [*good, "--split", "1:-1:0"],
+    }
+    for expected, args in cases.items():
+        assert expected in _one_line_error(base + args)
+        assert not out.exists()
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    assert "file" in _one_line_error(["render", "--out", str(blocker), *good, *CLI_SMALL])
+    assert "cannot write" in _one_line_error(["render", "--out", str(blocker / "sub"), *good, *CLI_SMALL])
+
+
+def test_a_corrupt_background_is_skipped_with_a_warning(inputs, tmp_path, capsys):
+    from synthgen.dataset.backgrounds import BackgroundSet
+
+    folder = tmp_path / "bg"
+    shutil.copytree(inputs / "backgrounds", folder)
+    (folder / "zz-broken.png").write_bytes(b"\x89PNG broken")
+    backgrounds = BackgroundSet.scan(folder)
+    assert len(backgrounds.paths) == 4 and all(p.name != "zz-broken.png" for p in backgrounds.paths)
+    assert "warning: skipping background" in capsys.readouterr().err
+
+
+def test_full_disk_is_a_one_line_error(inputs, tmp_path, monkeypatch):
+    def no_space(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(writer.atomic, "write_bytes", no_space)
+    with pytest.raises(UserError, match="disk full.*re-run the same command"):
+        writer.render(_config(inputs, tmp_path / "full", n=2))
