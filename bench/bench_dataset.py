@@ -9,6 +9,8 @@ start-up and COCO assembly (reported on their own) do not dilute them.
 from __future__ import annotations
 
 import math
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -17,7 +19,7 @@ import numpy as np
 
 from bench import Row
 from synthgen.dataset.backgrounds import demo_backgrounds, image_files
-from synthgen.dataset.composite import prepare
+from synthgen.dataset.composite import SpritePixels, prepare
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.writer import render
 from synthgen.geometry import transform_rbox
@@ -50,17 +52,24 @@ def _inputs(tmp: Path) -> tuple[Path, Path, str]:
     return meshes, backgrounds, f"{len(load_library(meshes))} objects of {what}"
 
 
-def _timed_render(config: RenderConfig) -> float:
-    t0 = time.perf_counter()
+def _cpu_s() -> float:
+    """CPU seconds used so far by this process and its finished children (the render workers)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _timed_render(config: RenderConfig) -> tuple[float, float]:
+    """(wall s, CPU s) of one render."""
+    t0, c0 = time.perf_counter(), _cpu_s()
     render(config)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu_s() - c0
 
 
-def _rate(config: RenderConfig, sizes: tuple[int, int], out: Path) -> tuple[float, float]:
-    """(images/s marginal, intercept s) from two runs of ``sizes`` images."""
-    t = [_timed_render(config.replace(n=n, out=out / f"n{n}")) for n in sizes]
-    rate = (sizes[1] - sizes[0]) / (t[1] - t[0])
-    return rate, t[0] - sizes[0] / rate
+def _rate(config: RenderConfig, sizes: tuple[int, int], out: Path) -> tuple[float, float, float]:
+    """(images/s, intercept s, CPU s per image), marginal over two runs of ``sizes`` images."""
+    (t0, c0), (t1, c1) = (_timed_render(config.replace(n=n, out=out / f"n{n}")) for n in sizes)
+    rate = (sizes[1] - sizes[0]) / (t1 - t0)
+    return rate, t0 - sizes[0] / rate, (c1 - c0) / (sizes[1] - sizes[0])
 
 
 def _pasted_accuracy(kind: str, dims: dict, n: int, rng: np.random.Generator) -> list:
@@ -78,7 +87,7 @@ def _pasted_accuracy(kind: str, dims: dict, n: int, rng: np.random.Generator) ->
         if not sprite.faces:
             continue
         scale = math.exp(rng.uniform(-1, 1) * math.log(1.2))
-        p = prepare(sprite, scale, 1.0, rng)
+        p = prepare(SpritePixels.of(sprite), scale, 1.0, rng)
         alpha = p.bgra[..., 3:4]
         rgb = np.divide(p.bgra[..., 2::-1], alpha, out=np.zeros_like(p.bgra[..., :3]), where=alpha > 0)
         rgba = np.clip(np.rint(np.concatenate([rgb, alpha], axis=2) * 255), 0, 255).astype(np.uint8)
@@ -99,19 +108,26 @@ def run() -> list[Row]:
         meshes, backgrounds, what = _inputs(tmp)
         config = RenderConfig(meshes=meshes, backgrounds=backgrounds, out=tmp / "out", n=1, seed=0, workers=2,
                               viewpoints=VIEWPOINTS, cache_dir=tmp / "sprites")
-        cold = _timed_render(config.replace(n=COLD, out=tmp / "cold"))
+        load = os.getloadavg()[0]
+        cold, _ = _timed_render(config.replace(n=COLD, out=tmp / "cold"))
         sprites = len(list((tmp / "sprites").rglob("*.npz")))
-        warm_rate, warm_start = _rate(config, WARM, tmp / "warm")
-        naive_rate, _ = _rate(config.replace(sprite_cache=False), NAIVE, tmp / "naive")
+        warm_rate, warm_start, warm_cpu = _rate(config, WARM, tmp / "warm")
+        naive_rate, _, naive_cpu = _rate(config.replace(sprite_cache=False), NAIVE, tmp / "naive")
+        load = max(load, os.getloadavg()[0])
     setting = f"640x480 JPEG, 1-6 objects, 2 workers, {what}"
+    shared = f"load average up to {load:.1f} on {os.cpu_count()} cores during the run (other jobs share them)"
     rows += [
         Row("images/s, default pipeline, sprite cache warm", warm_rate, "img/s",
-            f"{setting}; target >= 150; marginal over {WARM[1] - WARM[0]} images"),
+            f"{setting}; target >= 150; marginal over {WARM[1] - WARM[0]} images; {shared}"),
         Row("images/s, --sprite-cache off (naive: every object rendered)", naive_rate, "img/s",
             f"same settings, same run; marginal over {NAIVE[1] - NAIVE[0]} images"),
-        Row("speed-up of the sprite cache", warm_rate / naive_rate, "x", "target >= 10x"),
+        Row("speed-up of the sprite cache", warm_rate / naive_rate, "x", "target >= 10x (wall clock)"),
+        Row("CPU time per image, sprite cache warm", warm_cpu * 1e3, "ms",
+            f"all processes; {2 / warm_cpu:.0f} img/s would fill 2 idle cores"),
+        Row("CPU time per image, --sprite-cache off", naive_cpu * 1e3, "ms",
+            f"ratio {naive_cpu / warm_cpu:.0f}x the warm pipeline"),
         Row(f"cold start: {COLD} images from an empty sprite cache", cold, "s",
-            f"renders {sprites} of the {VIEWPOINTS} views x objects bank on the way"),
+            f"renders {sprites} sprites on the way ({VIEWPOINTS} views per object in the bank)"),
         Row("worker start-up + COCO assembly per run", warm_start, "s", "intercept of the warm runs"),
     ]
     for kind, dims in (("cylinder", {"radius": 0.04, "height": 0.1}), ("box", {"extents": [0.12, 0.08, 0.05]})):
@@ -124,7 +140,7 @@ def run() -> list[Row]:
                 f"p95 {np.percentile(centre, 95):.3f}, max {centre.max():.3f} px over {len(results)} sprites "
                 "scaled 0.83-1.2x and moved by sub-pixel amounts (render-only figures: bench render)"),
             Row(f"pasted {kind} top: size error p95", float(np.percentile(size, 95)), "px", f"max {size.max():.3f} px"),
-            Row(f"pasted {kind} top: IoU pixels vs label, min", float(iou.min()), "",
-                f"median {np.median(iou):.4f}, p5 {np.percentile(iou, 5):.4f}"),
+            Row(f"pasted {kind} top: IoU face pixels vs the compositor's face mask, min", float(iou.min()), "",
+                f"median {np.median(iou):.4f}, p5 {np.percentile(iou, 5):.4f} (the mask visibility is counted on)"),
         ]
     return rows

@@ -65,13 +65,16 @@ def run() -> list[Row]:
     ours = (time.perf_counter() - t0) / len(targets) * 1e6
     worst = max(ik.pose_error(cell.tcp_fk(q), T)[0] for q, T in zip(sols, targets))
     c = cell.client
+    cell.set_arm(cl.HOME_Q)
     t0 = time.perf_counter()
-    for T in targets:
-        c.calculateInverseKinematics(cell.robot, cell.link["tcp"], T[:3, 3].tolist(), cl.quat_xyzw(T[:3, :3]),
-                                     maxNumIterations=100, residualThreshold=1e-4)
+    theirs_q = [c.calculateInverseKinematics(cell.robot, cell.link["tcp"], T[:3, 3].tolist(),
+                                             cl.quat_xyzw(T[:3, :3]), maxNumIterations=100,
+                                             residualThreshold=1e-4)[:6] for T in targets]
     theirs = (time.perf_counter() - t0) / len(targets) * 1e6
+    their_err = np.median([ik.pose_error(cell.tcp_fk(np.array(q)), T)[0] for q, T in zip(theirs_q, targets)])
     rows.append(Row("IK solve (closed form, 8 branches)", ours, "us",
-                    f"pybullet calculateInverseKinematics: {theirs:.0f} us; our worst error {worst * 1000:.1e} mm"))
+                    f"pybullet calculateInverseKinematics: {theirs:.0f} us, median error {their_err * 1000:.2f} mm; "
+                    f"ours: worst error {worst * 1000:.1e} mm"))
 
     # Trials with oracle perception.
     perception = OraclePerception()

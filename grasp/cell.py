@@ -11,20 +11,17 @@ does with inertial frames inside.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet
 import trimesh
-from pybullet_utils import bullet_client
 
 from grasp import ik, ur5
+from grasp.bullet import c_stdout_silenced, connect
 from grasp.camera import CellLighting, RGBD, look_at, render, zed_camera
 from grasp.gripper import Gripper
 from synthgen import atomic
@@ -38,6 +35,7 @@ TABLE_FRICTION = 0.6
 #: convex hull than CONCAVE_DEPTH (5 mm or 3 % of its size): a cup's inside wall, a handle's gap.
 CONCAVE_SHARE = 0.05
 CONCAVE_DEPTH = (0.005, 0.03)
+MAX_HULL_VERTICES = 128
 TABLE_SIZE = (2.0, 1.6, 0.04)
 TABLE_CENTRE_XY = (0.5, 0.0)
 #: The arm's rest and handover posture (the human's hand): TCP at (0.30, -0.45, 0.35) pointing down,
@@ -102,18 +100,21 @@ def _textured(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh
 
 
-@contextlib.contextmanager
-def _c_stdout_silenced():
-    """Send file descriptor 1 (where C libraries print) to /dev/null for the duration."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(os.devnull, "w") as null:
-        os.dup2(null.fileno(), 1)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+def simplified_hull(hull: trimesh.Trimesh, max_vertices: int = MAX_HULL_VERTICES) -> trimesh.Trimesh:
+    """The hull of at most ``max_vertices`` of its vertices, spread by farthest-point sampling.
+
+    A scan's hull has about a thousand vertices, and contact tests cost time linear in them; a 128-point
+    hull of a 40 mm cylinder lies within a fraction of a millimetre of the full one.
+    """
+    pts = hull.vertices
+    if len(pts) <= max_vertices:
+        return hull
+    chosen = [0]
+    dist = np.linalg.norm(pts - pts[0], axis=1)
+    for _ in range(max_vertices - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[chosen[-1]], axis=1))
+    return trimesh.convex.convex_hull(pts[chosen])
 
 
 def is_concave(mesh: trimesh.Trimesh, hull: trimesh.Trimesh) -> bool:
@@ -141,13 +142,13 @@ def prepare_object(name: str, primitive: Primitive, mesh: trimesh.Trimesh, densi
             hull = mesh.convex_hull
             if is_concave(mesh, hull):
                 trimesh.Trimesh(mesh.vertices, mesh.faces).export(tmp / "source.obj")
-                with _c_stdout_silenced():  # V-HACD prints its progress from C
-                    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+                client = connect()
+                with c_stdout_silenced():  # V-HACD prints its progress from C
                     client.vhacd(str(tmp / "source.obj"), str(tmp / "collision.obj"), str(tmp / "vhacd.log"),
                                  resolution=200000, maxNumVerticesPerCH=48)
-                    client.disconnect()
+                client.disconnect()
             else:
-                hull.export(tmp / "collision.obj")
+                simplified_hull(hull).export(tmp / "collision.obj")
     text = (folder / "collision.obj").read_text()
     pieces = max(1, sum(1 for line in text.splitlines() if line.startswith("o ")))
     return SimObject(name, primitive, folder / "visual.obj", folder / "collision.obj", pieces,
@@ -240,8 +241,7 @@ class Cell:
     time_step: float = 1.0 / 240.0
 
     def __post_init__(self):
-        with _c_stdout_silenced():  # pybullet greets every connection on stdout
-            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self.client = connect()
         self.placed: dict[int, Placed] = {}
         self.steps = 0  # simulation steps taken since the cell was made
         self.reset()

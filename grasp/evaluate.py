@@ -85,7 +85,6 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
     trials = ([("single", i, [name], name, k) for i, (name, k) in enumerate(plan.single)]
               + [("clutter", i, names, kind, None) for i, (kind, names) in enumerate(plan.clutter)])
     recorder_camera = side_camera() if strips else None
-    started = time.perf_counter()
     for protocol, index, names, label, placement in progress(trials, total=len(trials),
                                                                desc=f"grasp {folder.name}", unit="trial"):
         record_path = folder / "records" / f"{protocol}-{index:03d}.json"
@@ -107,5 +106,5 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
                                         "attempts": [a.to_json() for a in attempts],
                                         "wall_s": time.perf_counter() - t0})
     cell.close()
-    return write_report(Path(out), notes=notes, elapsed_s=time.perf_counter() - started, current=folder.name)
+    return write_report(Path(out), notes=notes, current=folder.name)
 

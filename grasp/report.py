@@ -129,7 +129,7 @@ def _table(headers, rows) -> list[str]:
     return lines + [""]
 
 
-def render_report(summaries: list[dict], notes: list[str], elapsed_s: float) -> str:
+def render_report(summaries: list[dict], notes: list[str]) -> str:
     lines = ["# Grasp trials in the simulated UR5 cell", "",
              "Protocol of the paper: single objects (12 objects, 6 cylinders and 6 boxes, x 10 random reachable "
              "placements) and clutter (20 groups of 3-5 objects: 6 cylinder-only, 6 box-only, 8 mixed; a group "
@@ -139,13 +139,14 @@ def render_report(summaries: list[dict], notes: list[str], elapsed_s: float) -> 
              "pixel and registered depth (median over 10 frames).", "",
              "## Summary beside the paper", ""]
     rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",
-             f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-")]
+             f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-", "-")]
     for s in summaries:
         rows.append((s["setting"], _pct(s["single_success"], s["single_trials"]),
                      _pct(s["single_success"], s["single_in_reach"]),
                      f"{s['clutter_succeeded']}/{s['clutter_groups']}",
-                     _pct(s["clutter_picks"], s["clutter_attempts"])))
-    lines += _table(("setting", "single picks", "in-reach single picks", "clutter groups", "clutter attempts"), rows)
+                     _pct(s["clutter_picks"], s["clutter_attempts"]), f"{s['wall_s'] / 60:.1f} min"))
+    lines += _table(("setting", "single picks", "in-reach single picks", "clutter groups", "clutter attempts",
+                     "run time"), rows)
     lines += [f"Paper: {PAPER['note']}.", ""]
     for s in summaries:
         lines += [f"## {s['setting']}", "", "### Single objects", ""]
@@ -165,15 +166,14 @@ def render_report(summaries: list[dict], notes: list[str], elapsed_s: float) -> 
                   f"{platform.machine()} CPU.", ""]
     if notes:
         lines += ["## Objects left out", ""] + [f"- {n}" for n in notes] + [""]
-    lines += [f"This invocation took {elapsed_s:.0f} s.", ""]
     return "\n".join(lines)
 
 
-def write_report(out: Path, notes: list[str], elapsed_s: float, current: str) -> dict:
+def write_report(out: Path, notes: list[str], current: str) -> dict:
     """Write ``report.md`` and ``trials.csv`` over every setting in ``out``; the summary of ``current``."""
     folders = sorted(p for p in out.iterdir() if (p / "records").is_dir())
     summaries = [summarise(f) for f in folders]
-    atomic.write_text(out / "report.md", render_report(summaries, notes, elapsed_s))
+    atomic.write_text(out / "report.md", render_report(summaries, notes))
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from shapely.geometry import Polygon, box
 
-from synthgen.dataset.composite import BLEND_MODES, composite, place, prepare
+from synthgen.dataset.composite import BLEND_MODES, SpritePixels, composite, place, prepare
 from synthgen.geometry import ellipse_to_conic, ellipse_to_polygon, rbox_to_polygon
 from synthgen.render.labels import FaceLabel
 from synthgen.render.sprites import Sprite
@@ -66,7 +66,7 @@ def _at(p, centre_px):
 def test_label_follows_pasted_pixels(scale):
     rng = np.random.default_rng(3)
     sprite = disc_sprite()
-    p = prepare(sprite, scale, 0.5, rng)
+    p = prepare(SpritePixels.of(sprite), scale, 0.5, rng)
     image, labels = composite(_grey(), [(p, _at(p, (71.3, 58.8)))], ["none"], 0.5, rng)
     (label,) = labels
     # Segment the pasted disc by colour and fit its moments: centre and axes must match the label.
@@ -82,8 +82,8 @@ def test_label_follows_pasted_pixels(scale):
 
 def test_paste_order_is_depth_order():
     rng = np.random.default_rng(0)
-    far = prepare(disc_sprite(colour=(250, 0, 0), distance=0.9), 1.0, 0.9, rng)
-    near = prepare(square_sprite(colour=(0, 0, 250), distance=0.4), 1.0, 0.4, rng)
+    far = prepare(SpritePixels.of(disc_sprite(colour=(250, 0, 0), distance=0.9)), 1.0, 0.9, rng)
+    near = prepare(SpritePixels.of(square_sprite(colour=(0, 0, 250), distance=0.4)), 1.0, 0.4, rng)
     for placed in ([(far, _at(far, (80, 60))), (near, _at(near, (80, 60)))],
                    [(near, _at(near, (80, 60))), (far, _at(far, (80, 60)))]):
         image, labels = composite(_grey(), placed, ["none", "none"], 0.05, rng)
@@ -94,8 +94,8 @@ def test_paste_order_is_depth_order():
 
 def test_visibility_under_constructed_occlusion_and_border():
     rng = np.random.default_rng(7)
-    disc = prepare(disc_sprite(w=70, h=50), 1.0, 0.9, rng)
-    square = prepare(square_sprite(side=40), 1.0, 0.4, rng)
+    disc = prepare(SpritePixels.of(disc_sprite(w=70, h=50)), 1.0, 0.9, rng)
+    square = prepare(SpritePixels.of(square_sprite(side=40)), 1.0, 0.4, rng)
     width, height = 160, 120
     placed = [(disc, _at(disc, (12.0, 60.0))), (square, _at(square, (40.0, 80.0)))]  # cut by the left border
     _, labels = composite(_grey(height, width), placed, ["none", "none"], 0.01, rng)
@@ -120,7 +120,7 @@ def test_visibility_under_constructed_occlusion_and_border():
 @pytest.mark.parametrize("blend", BLEND_MODES)
 def test_blends_change_only_the_sprite_window(blend):
     rng = np.random.default_rng(11)
-    p = prepare(disc_sprite(), 1.2, 0.5, rng)
+    p = prepare(SpritePixels.of(disc_sprite()), 1.2, 0.5, rng)
     background = np.random.default_rng(1).integers(0, 255, (120, 160, 3), dtype=np.uint8)
     origin = _at(p, (150.0, 60.0))  # partly outside the right border
     image, labels = composite(background, [(p, origin)], [blend], 0.3, rng)
@@ -133,15 +133,15 @@ def test_blends_change_only_the_sprite_window(blend):
     interior = cv2.erode(p.silhouette.astype(np.uint8), np.ones((9, 9), np.uint8))[:, : 160 - origin[0]] > 0
     window = image[origin[1]:origin[1] + h, origin[0]:160]
     assert np.abs(window[interior].astype(int) - (40, 40, 220)).mean() < 8
-    if blend == "none":  # hard edges: every pixel is the background's or the sprite's colour
+    if blend == "none":  # hard edges: every pixel is the background's or (to 8-bit rounding) the sprite's colour
         changed = np.any(image != background, axis=2)
-        assert np.all(image[changed] == (40, 40, 220))
+        assert np.abs(image[changed].astype(int) - (40, 40, 220)).max() <= 3
     assert len(labels) == 1 and 0.3 < labels[0].visibility < 0.75
 
 
 def test_place_respects_max_overlap():
     rng = np.random.default_rng(5)
-    prepared = [prepare(disc_sprite(), 1.0, 0.5 + 0.01 * k, rng) for k in range(6)]
+    prepared = [prepare(SpritePixels.of(disc_sprite()), 1.0, 0.5 + 0.01 * k, rng) for k in range(6)]
     placed = place(prepared, (320, 240), 0.0, rng)
     assert len(placed) >= 3
     canvas = np.zeros((240 + 200, 320 + 200), np.int32)

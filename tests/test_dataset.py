@@ -276,3 +276,15 @@ def test_full_disk_is_a_one_line_error(inputs, tmp_path, monkeypatch):
     monkeypatch.setattr(writer.atomic, "write_bytes", no_space)
     with pytest.raises(UserError, match="disk full.*re-run the same command"):
         writer.render(_config(inputs, tmp_path / "full", n=2))
+
+
+def test_png_images_and_an_empty_split(inputs, tmp_path):
+    out = tmp_path / "png"
+    writer.render(_config(inputs, out, n=3, split=(0.0, 0.0, 1.0), image_format="png", augment=False))
+    assert sorted(p.name for p in (out / "images" / "test").iterdir()) == ["000000.png", "000001.png", "000002.png"]
+    train = json.loads((out / "annotations" / "instances_train.json").read_text())
+    assert train["images"] == [] and train["annotations"] == []
+    assert validate(out).problems == []
+    export(out, "yolo-obb")
+    yaml = (out / "yolo-obb.yaml").read_text()
+    assert 'test: "images/test"' in yaml and "train:" not in yaml

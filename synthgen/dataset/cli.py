@@ -60,7 +60,8 @@ def _size(text: str) -> tuple[int, int]:
               help="local: --workers processes here; ray: tasks on a Ray cluster (same output; pip install -e .[ray]).")
 @click.option("--ray-address", default=None,
               help="Ray cluster to join: auto | ray://HOST:PORT (default: start a local Ray instance on all cores).")
-@click.option("--ray-chunk", type=int, default=DEFAULT_CHUNK, show_default=True, help="Images per Ray task.")
+@click.option("--ray-chunk", type=int, default=DEFAULT_CHUNK, show_default=True,
+              help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, no_augment, appearance, image_format, split,
                min_visible, viewpoints, sprite_cache, cache_dir, overwrite, backend, ray_address, ray_chunk):

@@ -21,10 +21,11 @@ import cv2
 import numpy as np
 
 from synthgen.geometry import affine_similarity, transform_rbox
+from synthgen.render.sprites import Sprite
 
 BLEND_MODES = ("none", "feather", "poisson", "motion")
 MARGIN_PX = 8  # room around a prepared sprite for feathering and motion blur
-POISSON_GRID_PX = 48  # the Poisson membrane is solved on a grid at most this many pixels across
+POISSON_GRID_PX = 32  # the Poisson membrane is solved on a grid at most this many pixels across
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +41,26 @@ class Label:
 
 
 @dataclass(frozen=True, eq=False)
+class SpritePixels:
+    """A sprite in the form the compositor warps, computed once per sprite: premultiplied BGRA (so that
+    interpolated edges carry no dark fringe) and its faces' visible masks, both uint8."""
+
+    sprite: Sprite
+    bgra: np.ndarray                      # (H, W, 4) uint8, colour premultiplied by alpha
+    face_masks: tuple[np.ndarray, ...]    # per face: (H, W) uint8, 255 where visible
+    face_self_visible: tuple[float, ...]  # per face: visible fraction within the sprite itself
+
+    @classmethod
+    def of(cls, sprite: Sprite) -> "SpritePixels":
+        rgba = sprite.rgba.astype(np.uint16)
+        alpha = rgba[..., 3:4]
+        bgra = np.concatenate([(rgba[..., 2::-1] * alpha + 127) // 255, alpha], axis=2).astype(np.uint8)
+        masks = tuple(face.visible.astype(np.uint8) * 255 for face in sprite.faces)
+        visible = tuple(min(1.0, float(face.visible.sum()) / max(face.area_px, 1e-9)) for face in sprite.faces)
+        return cls(sprite, bgra, masks, visible)
+
+
+@dataclass(frozen=True, eq=False)
 class Prepared:
     """A sprite warped to its image scale on a local canvas whose pixel (0, 0) lands on image pixel ``origin``.
 
@@ -47,7 +68,7 @@ class Prepared:
     anywhere; ``A_img_sprite`` is then ``A_local_sprite`` shifted by ``origin``.
     """
 
-    sprite: object
+    sprite: Sprite
     A_local_sprite: np.ndarray       # (2, 3)
     bgra: np.ndarray                 # (h, w, 4) float32, premultiplied, 0..1
     silhouette: np.ndarray           # (h, w) bool: warped alpha >= 1/2, the pixels the object owns
@@ -56,25 +77,18 @@ class Prepared:
     distance_m: float                # where it is placed (paste order: far first)
 
 
-def prepare(sprite, scale: float, distance_m: float, rng: np.random.Generator) -> Prepared:
-    """Warp ``sprite`` by ``scale`` (premultiplied RGBA, so edges carry no dark fringe) onto a local canvas."""
-    h, w = sprite.rgba.shape[:2]
+def prepare(pixels: SpritePixels, scale: float, distance_m: float, rng: np.random.Generator) -> Prepared:
+    """Warp a sprite by ``scale`` onto a local canvas, to be pasted at ``distance_m``."""
+    h, w = pixels.bgra.shape[:2]
     phase = rng.uniform(0.0, 1.0, 2)
     # Sprite pixel (u, v) -> local pixel: the sprite's outer pixel edge (-1/2) lands at MARGIN_PX + phase.
     offset = MARGIN_PX + phase + 0.5 * scale - 0.5
     A_local_sprite = affine_similarity(scale, 0.0, tuple(offset))
     size = (int(math.ceil(w * scale + phase[0])) + 2 * MARGIN_PX, int(math.ceil(h * scale + phase[1])) + 2 * MARGIN_PX)
-    rgba = sprite.rgba.astype(np.float32) / 255.0
-    alpha = rgba[..., 3:4]
-    premul_bgra = np.concatenate([rgba[..., 2::-1] * alpha, alpha], axis=2)
-    warped = cv2.warpAffine(premul_bgra, A_local_sprite, size, flags=cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    masks, self_visible = [], []
-    for face in sprite.faces:
-        m = cv2.warpAffine(face.visible.astype(np.float32), A_local_sprite, size, flags=cv2.INTER_LINEAR)
-        masks.append(m >= 0.5)
-        self_visible.append(min(1.0, float(face.visible.sum()) / max(face.area_px, 1e-9)))
-    return Prepared(sprite, A_local_sprite, warped, warped[..., 3] >= 0.5, tuple(masks), tuple(self_visible),
+    warped = cv2.warpAffine(pixels.bgra, A_local_sprite, size, flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32) * (1.0 / 255.0)
+    masks = tuple(cv2.warpAffine(m, A_local_sprite, size, flags=cv2.INTER_LINEAR) >= 128 for m in pixels.face_masks)
+    return Prepared(pixels.sprite, A_local_sprite, warped, warped[..., 3] >= 0.5, masks, pixels.face_self_visible,
                     float(distance_m))
 
 
@@ -119,10 +133,7 @@ def place(prepared: list[Prepared], size: tuple[int, int], max_overlap: float, r
 
 def _feather(bgra: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Soften the edge inside the silhouette: alpha times a blurred copy of itself."""
-    alpha = bgra[..., 3]
-    soft = alpha * cv2.GaussianBlur(alpha, (0, 0), float(rng.uniform(0.7, 2.0)))
-    gain = np.divide(soft, alpha, out=np.zeros_like(alpha), where=alpha > 0)
-    return bgra * gain[..., None]
+    return bgra * cv2.GaussianBlur(bgra[..., 3], (0, 0), float(rng.uniform(0.7, 2.0)))[..., None]
 
 
 def _motion(bgra: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -225,9 +236,10 @@ def composite(background: np.ndarray, placed: list[tuple[Prepared, tuple[int, in
             total = np.count_nonzero(mask)
             seen = 0 if window is None else np.count_nonzero(mask[window[1]] & (owner[window[0]] == k))
             visibility = self_visible * seen / total if total else 0.0
+            if visibility < min_visible:
+                continue
             rbox = transform_rbox(face.rbox, A_img_sprite)
-            inside = -0.5 <= rbox[0] <= width - 0.5 and -0.5 <= rbox[1] <= height - 0.5
-            if visibility >= min_visible and inside:
+            if -0.5 <= rbox[0] <= width - 0.5 and -0.5 <= rbox[1] <= height - 0.5:
                 polygon = face.polygon_px @ A_img_sprite[:, :2].T + A_img_sprite[:, 2]
                 labels.append(Label(p.sprite.object, face.name, face.shape, rbox, polygon, float(visibility)))
     return image, labels

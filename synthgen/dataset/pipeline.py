@@ -24,14 +24,14 @@ import numpy as np
 from synthgen.dataset import coco
 from synthgen.dataset.augment import encode, photometric
 from synthgen.dataset.backgrounds import BackgroundSet, sample_background
-from synthgen.dataset.composite import BLEND_MODES, composite, place, prepare
+from synthgen.dataset.composite import BLEND_MODES, SpritePixels, composite, place, prepare
 from synthgen.dataset.config import RenderConfig
 from synthgen.errors import UserError
 from synthgen.meshes import LibraryEntry, load_library
 from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
 from synthgen.render.lighting import sample_lighting
 from synthgen.render.renderer import load_asset
-from synthgen.render.sprites import Sprite, SpriteCache, render_sprite, sample_stable_pose
+from synthgen.render.sprites import SpriteCache, render_sprite, sample_stable_pose
 from synthgen.render.viewpoints import Viewpoint, fibonacci_viewpoints
 from synthgen.scene import Appearance, Lighting
 
@@ -87,8 +87,9 @@ class ImageMaker:
         self.names = [e.name for e in self.inputs.entries]
         self.banks = {e.name: view_bank(config, e) for e in self.inputs.entries}
         if config.sprite_cache:
-            self.cache = SpriteCache(config.cache_dir, config.meshes, self.camera,
-                                     memory_items=len(self.names) * config.viewpoints)
+            # Sprites stay in memory as SpritePixels (self._pixels); the cache only reads and writes disk.
+            self.cache = SpriteCache(config.cache_dir, config.meshes, self.camera, memory_items=1)
+            self._pixels: dict[tuple[str, int], SpritePixels] = {}
         else:
             self.cache = None
             self.assets = {e.name: load_asset(e) for e in self.inputs.entries}
@@ -117,13 +118,16 @@ class ImageMaker:
                                 "more, or use a wider camera")
         return Inputs(entries, BackgroundSet.scan(config.backgrounds))
 
-    def sprite(self, name: str, k: int) -> Sprite:
-        """The sprite of bank entry ``k`` of object ``name`` (cached, or rendered now with the cache off)."""
+    def sprite(self, name: str, k: int) -> SpritePixels:
+        """Bank entry ``k`` of object ``name`` ready to warp: kept from the cache, or rendered now with it off."""
         entry = self.banks[name][k]
-        if self.cache is not None:
-            return self.cache.get(name, entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose)
-        return render_sprite(self.assets[name], self.primitives[name], self.camera, entry.viewpoint,
-                             entry.lighting, entry.appearance, entry.stable_pose)
+        if self.cache is None:
+            return SpritePixels.of(render_sprite(self.assets[name], self.primitives[name], self.camera,
+                                                 entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose))
+        if (name, k) not in self._pixels:
+            sprite = self.cache.get(name, entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose)
+            self._pixels[name, k] = SpritePixels.of(sprite)
+        return self._pixels[name, k]
 
     def make(self, index: int) -> tuple[bytes, dict]:
         """Image ``index``: its file bytes and its label record (COCO fields, ids to be given)."""
@@ -135,9 +139,10 @@ class ImageMaker:
         prepared = []
         for _ in range(int(rng.integers(cfg.objects_per_image[0], cfg.objects_per_image[1] + 1))):
             name = self.names[int(rng.integers(len(self.names)))]
-            sprite = self.sprite(name, int(rng.integers(cfg.viewpoints)))
-            placed_at = float(np.clip(sprite.distance_m * math.exp(rng.uniform(-1, 1) * math.log(MAX_RESCALE)), d0, d1))
-            prepared.append(prepare(sprite, sprite.distance_m / placed_at, placed_at, rng))
+            pixels = self.sprite(name, int(rng.integers(cfg.viewpoints)))
+            rendered_at = pixels.sprite.distance_m
+            placed_at = float(np.clip(rendered_at * math.exp(rng.uniform(-1, 1) * math.log(MAX_RESCALE)), d0, d1))
+            prepared.append(prepare(pixels, rendered_at / placed_at, placed_at, rng))
         placed = place(prepared, size, cfg.max_overlap, rng)
         blends = [BLEND_MODES[int(rng.integers(len(BLEND_MODES)))] if cfg.blend == "mix" else cfg.blend
                   for _ in placed]

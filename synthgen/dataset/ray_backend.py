@@ -5,15 +5,17 @@ the images that have no record yet and, at the end, assembles the COCO files fro
 This backend only replaces the local process pool. The missing indices are cut into tasks of at most
 ``chunk`` images; each task builds an :class:`~synthgen.dataset.pipeline.ImageMaker` (its sprites come from
 the sprite cache, rendered into it on a miss) and writes every image with
-:func:`~synthgen.dataset.writer.write_image`, the per-image step of the local backend too. Image ``i``
+:func:`~synthgen.dataset.writer.write_images`, as the local backend does. Image ``i``
 depends only on ``(seed, i)``, so which node made which image changes no byte.
 
-Every node must see OUT, the mesh library, the backgrounds and the sprite cache at the same paths (a
-shared filesystem); the driver makes these paths absolute before it sends the configuration.
+Every node must see OUT, the mesh library and the backgrounds at the same paths (a shared filesystem);
+the driver makes the paths absolute before it sends the configuration. A shared sprite cache is rendered
+once; otherwise each node fills its own with the same sprites.
 
-Ray re-runs a failed task (``max_retries``, application errors included); the re-run skips the images whose
-record its earlier attempt wrote. A task that still fails stops the render with a one-line error; finished
-images are kept, so the same command resumes. Atomic writes mean a task killed mid-write leaves no partial file.
+Ray re-runs a failed task (``max_retries``, application errors and dead workers alike); the re-run skips
+the images whose record an earlier attempt wrote. A task that still fails stops the render with a one-line
+error; finished images are kept, so the same command resumes. A task killed mid-write leaves no partial file
+under a final name (atomic writes), and the driver removes its temporaries when the render ends.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def _import_ray():
         import ray
     except ImportError:
         raise UserError(f"--backend ray needs Ray, which is not installed: run {INSTALL} in the synthgen "
-                        "checkout (or pip install 'ray[client]'), or use --backend local") from None
+                        "checkout, or use --backend local") from None
     return ray
 
 
@@ -77,6 +79,9 @@ class RayBackend:
             raise UserError(f"--ray-chunk must be at least 1 (got {self.chunk})")
         if self.max_retries < 0:
             raise UserError(f"max_retries must be non-negative (got {self.max_retries})")
+        if self.address is not None and self.address != "auto" and not self.address.startswith("ray://"):
+            raise UserError(f"--ray-address {self.address!r} must be 'auto' (on a node of the cluster) or "
+                            "ray://HEAD:10001 (the head's Ray Client port), or be left out for a local instance")
         ray = _import_ray()  # fail before OUT is touched
         if self.address is not None and not ray.is_initialized():
             self._connect(ray)
@@ -103,11 +108,15 @@ class RayBackend:
                 ray.init(address=self.address, **quiet)
             except Exception as exc:  # Ray raises ConnectionError, ValueError or RuntimeError here
                 message = str(exc).strip().splitlines()[0].rstrip(".") if str(exc).strip() else type(exc).__name__
-                raise UserError(f"cannot join the Ray cluster at --ray-address {self.address}: {message}; start "
-                                "one with 'ray start --head', or leave out --ray-address for a local instance") from None
+                hint = (" (with token authentication, Ray's default, a ray:// client needs RAY_AUTH_MODE=token and "
+                        "the cluster's ~/.ray/auth_token)" if self.address.startswith("ray://") else "")
+                raise UserError(f"cannot join the Ray cluster at --ray-address {self.address}: {message}{hint}; "
+                                "start one with 'ray start --head', or leave out --ray-address for a local "
+                                "instance") from None
         self._owns_connection = True
 
     def _run(self, ray, config: RenderConfig, todo: list[int], bar) -> None:
+        """Submit the tasks, then poll: collect finished ones (a failure stops the render) and move the bar."""
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         size = min(self.chunk, max(1, math.ceil(len(todo) / (2 * cpus))))  # every CPU busy on small runs
         counter = ray.remote(num_cpus=0)(ImageCounter).remote()
@@ -175,23 +184,21 @@ def _write_images(config: RenderConfig, indices: list[int], counter, fail_once: 
     """A Ray task: write the images ``indices`` that have no record yet; return how many it wrote."""
     global _MAKER
     from synthgen.dataset.pipeline import ImageMaker
-    from synthgen.dataset.writer import record_path, write_image
+    from synthgen.dataset.writer import record_path, write_images
 
     if _MAKER is None or _MAKER.config != config:
         import cv2
 
         cv2.setNumThreads(1)  # one core per task: the tasks are the parallelism
         _MAKER = ImageMaker(config)
-    written = 0
-    for index in indices:
-        if record_path(config.out, index).is_file():
-            continue  # written by an earlier attempt of this task
-        write_image(_MAKER, index)
-        counter.add.remote(1)
-        written += 1
+
+    def landed(images: int) -> None:
+        counter.add.remote(images)
         if fail_once is not None and _claim(fail_once):
             raise RuntimeError(f"failure injected for testing retries (marker {fail_once})")
-    return written
+
+    todo = [i for i in indices if not record_path(config.out, i).is_file()]  # an earlier attempt's are kept
+    return write_images(_MAKER, todo, landed)
 
 
 def _claim(marker: Path) -> bool:

@@ -20,7 +20,7 @@ import platform
 import shlex
 import shutil
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from synthgen import __version__, atomic
@@ -120,24 +120,33 @@ def _init_worker(config: RenderConfig, inputs, single_core: bool) -> None:
     _MAKER = ImageMaker(config, inputs)
 
 
-def write_image(maker, index: int) -> None:
-    """Make image ``index`` with ``maker`` (an ImageMaker) and write it, then its record: the one per-image
-    step of every backend (this module's process pool and :mod:`synthgen.dataset.ray_backend`)."""
-    image_bytes, record = maker.make(index)
-    out = maker.config.out
+def _store(out: Path, index: int, image_bytes: bytes, record: dict) -> None:
+    """Write image ``index``, then its record (the proof of completion), each atomically."""
     atomic.write_bytes(out / "images" / record["split"] / record["file_name"], image_bytes)
     atomic.write_json(record_path(out, index), record, indent=None)
 
 
-def _write_one(index: int) -> None:
-    """Make image ``index`` and write it, then its record."""
-    write_image(_MAKER, index)
+def write_images(maker, indices: list[int], done=lambda k: None) -> int:
+    """Make each of ``indices`` with ``maker`` (an ImageMaker) and store it -- the one image-writing step of
+    every backend (this module's pool, :mod:`synthgen.dataset.ray_backend`). The writes (and their fsyncs)
+    run in a second thread so the disk waits overlap making the next image; ``done(k)`` is told as images
+    land. Returns the count."""
+    out = maker.config.out
+    with ThreadPoolExecutor(1) as io:
+        pending = []
+        for index in indices:
+            pending.append(io.submit(_store, out, index, *maker.make(index)))
+            while pending and pending[0].done():
+                pending.pop(0).result()
+                done(1)
+        for future in pending:
+            future.result()
+            done(1)
+    return len(indices)
 
 
 def _write_chunk(indices: list[int]) -> int:
-    for index in indices:
-        _write_one(index)
-    return len(indices)
+    return write_images(_MAKER, indices)
 
 
 def _pending(config: RenderConfig) -> list[int]:
@@ -148,7 +157,7 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
     """Render the dataset of ``config`` into ``config.out`` (resuming a previous run); return dataset.json.
 
     ``backend``: ``None`` for this machine's process pool (``config.workers``), or a callable
-    ``backend(config, todo, bar)`` that writes images ``todo`` with :func:`write_image` and advances the
+    ``backend(config, todo, bar)`` that writes images ``todo`` with :func:`write_images` and advances the
     progress ``bar`` (:class:`synthgen.dataset.ray_backend.RayBackend`); the same bytes either way.
     """
     from synthgen.dataset.pipeline import ImageMaker
@@ -165,11 +174,10 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
             with bar:
                 if backend is not None:
                     backend(config, todo, bar)
+                    _remove_stale_temporaries(out)  # of a task killed mid-write, then retried by the backend
                 elif config.workers == 1:
                     _init_worker(config, inputs, single_core=False)
-                    for index in todo:
-                        _write_one(index)
-                        bar.update()
+                    write_images(_MAKER, todo, bar.update)
                 else:
                     chunks = [todo[k:k + CHUNK] for k in range(0, len(todo), CHUNK)]
                     with ProcessPoolExecutor(config.workers, mp_context=multiprocessing.get_context("spawn"),
