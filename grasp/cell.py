@@ -21,7 +21,7 @@ import numpy as np
 import trimesh
 
 from grasp import ik, ur5
-from grasp.bullet import c_stdout_silenced, connect
+from grasp.bullet import c_output_silenced, connect
 from grasp.camera import CellLighting, RGBD, look_at, render, zed_camera
 from grasp.gripper import Gripper
 from synthgen import atomic
@@ -143,7 +143,7 @@ def prepare_object(name: str, primitive: Primitive, mesh: trimesh.Trimesh, densi
             if is_concave(mesh, hull):
                 trimesh.Trimesh(mesh.vertices, mesh.faces).export(tmp / "source.obj")
                 client = connect()
-                with c_stdout_silenced():  # V-HACD prints its progress from C
+                with c_output_silenced():  # V-HACD prints its progress from C
                     client.vhacd(str(tmp / "source.obj"), str(tmp / "collision.obj"), str(tmp / "vhacd.log"),
                                  resolution=200000, maxNumVerticesPerCH=48)
                 client.disconnect()

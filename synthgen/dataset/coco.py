@@ -50,7 +50,7 @@ def annotation(label, width: int, height: int) -> dict | None:
         "bbox": [r(x0), r(y0), r(x1 - x0), r(y1 - y0)],
         "area": r(polygon_area(outline)),
         "iscrowd": 0,
-        "segmentation": [[r(v) for v in outline.ravel()]],
+        "segmentation": [np.round(outline.ravel(), DECIMALS).tolist()],
         "rbox": [r(v) for v in label.rbox],
         "shape": label.shape,
         "object": label.object,
