@@ -11,13 +11,14 @@ import trimesh
 
 from synthgen.errors import UserError
 from synthgen.geometry import conic_to_ellipse
+from synthgen.meshes import load_library
 from synthgen.meshes.primitive import Primitive, labelled_faces
 from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
 from synthgen.render.camera import make_camera
 from synthgen.render.labels import label_faces
 from synthgen.render.lighting import FIXED_LIGHTING, sample_lighting
 from synthgen.render.preview import draw_sprite, draw_sprites
-from synthgen.render.renderer import load_asset, shared_renderer
+from synthgen.render.renderer import Renderer, load_asset, shared_renderer
 from synthgen.render.sprites import SpriteCache, render_sprite, resting_pose, sample_stable_pose
 from synthgen.render.viewpoints import Viewpoint
 from synthgen.scene import ObjectPose, Scene
@@ -77,6 +78,22 @@ def test_cache_hit_returns_the_arrays_of_a_fresh_render(library, tmp_path):
     entry = cache.entries["can"]
     fresh = render_sprite(load_asset(entry), entry.primitive, CAMERA, VIEW, lighting, appearance)
     _assert_same_sprite(first, fresh)
+
+
+def test_a_render_does_not_depend_on_what_the_process_drew_before(library):
+    """A sprite is byte-identical whether its renderer is fresh or first drew a frame far larger than
+    any earlier one (the buffer once grew with such frames, and llvmpipe's precision with it)."""
+    entry = {e.name: e for e in load_library(library)}
+    can, box = load_asset(entry["can"]), load_asset(entry["box"])
+    fresh = render_sprite(can, entry["can"].primitive, CAMERA, VIEW, FIXED_LIGHTING, FIXED_APPEARANCE,
+                          renderer=Renderer(3))
+    seasoned = Renderer(3)
+    close_up = Viewpoint(math.radians(85), 0.0, 0.12, 0.0)  # a box filling a 1280x720 frame, 3x finer
+    render_sprite(box, entry["box"].primitive, make_camera("zed-hd720"), close_up, FIXED_LIGHTING,
+                  FIXED_APPEARANCE, renderer=seasoned)
+    again = render_sprite(can, entry["can"].primitive, CAMERA, VIEW, FIXED_LIGHTING, FIXED_APPEARANCE,
+                          renderer=seasoned)
+    _assert_same_sprite(fresh, again)
 
 
 def test_keys_follow_everything_that_changes_the_pixels(library, tmp_path):

@@ -81,11 +81,18 @@ def _light_pose(direction_world) -> np.ndarray:
     return T
 
 
+#: Side of the one OSMesa buffer every frame is drawn into (pixels). llvmpipe picks its fixed-point
+#: rasterisation precision from the buffer's size, so a buffer that grew with the frames a process had
+#: drawn made the same sprite differ by a few pixels between processes; with one fixed size a render
+#: depends only on its scene. Larger frames are drawn tile by tile (principal-point-shifted windows).
+BUFFER_PX = 1024
+
+
 class Renderer:
     """Renders scenes through one OSMesa context (one per process: see :func:`shared_renderer`).
 
-    The context's buffer only grows; a smaller frame is drawn into its corner through the GL viewport,
-    so sprites of every size share one context and the meshes uploaded to it.
+    Every frame, or tile of a frame, is drawn into the corner of one fixed ``BUFFER_PX`` square buffer
+    through the GL viewport, so sprites of every size share one context and the meshes uploaded to it.
     """
 
     def __init__(self, supersample: int = 3, mesh_cache_size: int = 32):
@@ -109,10 +116,10 @@ class Renderer:
         for light in scene.lighting.lights:
             gl_scene.add(pyrender.DirectionalLight(color=list(light.colour_rgb), intensity=light.intensity),
                          pose=_light_pose(light.direction_world))
-        gl_scene.add(self._gl_camera(fine_camera), pose=fine_camera.T_world_cam @ T_CV_GL)
+        camera_node = gl_scene.add(self._gl_camera(fine_camera), pose=fine_camera.T_world_cam @ T_CV_GL)
 
         flags = pyrender.RenderFlags.SKIP_CULL_FACES
-        colour, depth_fine = self._draw(gl_scene, fine_camera.width, fine_camera.height, flags)
+        colour, depth_fine = self._draw_tiled(gl_scene, camera_node, fine_camera, flags)
         centre = (slice(s // 2, None, s), slice(s // 2, None, s))
         covered = (depth_fine > 0).astype(np.float32)
         alpha = _box_filter(covered, s)
@@ -126,8 +133,7 @@ class Renderer:
             masks = (depth > 0)[None]
         else:
             ids = {node: ((k + 1) & 255, (k + 1) >> 8, 0) for k, node in enumerate(nodes)}
-            seg, _ = self._draw(gl_scene, fine_camera.width, fine_camera.height,
-                                flags | pyrender.RenderFlags.SEG, ids)
+            seg, _ = self._draw_tiled(gl_scene, camera_node, fine_camera, flags | pyrender.RenderFlags.SEG, ids)
             seg = seg[centre].astype(np.int32)
             index = seg[..., 0] + (seg[..., 1] << 8)
             masks = np.stack([index == k + 1 for k in range(len(nodes))])
@@ -156,17 +162,24 @@ class Renderer:
             self._meshes.popitem(last=False)
         return mesh
 
+    def _draw_tiled(self, gl_scene: pyrender.Scene, camera_node, camera: Camera, flags, seg_node_map=None):
+        """Draw ``camera``'s frame in tiles of at most ``BUFFER_PX``: ``(colour (H, W, 3), depth (H, W))``."""
+        colour = np.zeros((camera.height, camera.width, 3), np.uint8)
+        depth = np.zeros((camera.height, camera.width), np.float32)
+        for y0 in range(0, camera.height, BUFFER_PX):
+            for x0 in range(0, camera.width, BUFFER_PX):
+                tile = camera.window(x0, y0, min(BUFFER_PX, camera.width - x0), min(BUFFER_PX, camera.height - y0))
+                camera_node.camera = self._gl_camera(tile)
+                rows, cols = slice(y0, y0 + tile.height), slice(x0, x0 + tile.width)
+                colour[rows, cols], depth[rows, cols] = self._draw(gl_scene, tile.width, tile.height, flags,
+                                                                   seg_node_map)
+        return colour, depth
+
     def _draw(self, gl_scene: pyrender.Scene, width: int, height: int, flags, seg_node_map=None):
-        """Draw into the shared context: ``(colour (H, W, 3) uint8, depth (H, W) float32)``."""
+        """Draw a frame of at most ``BUFFER_PX`` square into the shared context: ``(colour, depth)``."""
+        if self._gl is None:
+            self._gl = pyrender.OffscreenRenderer(BUFFER_PX, BUFFER_PX)
         gl = self._gl
-        if gl is None or width > gl.viewport_width or height > gl.viewport_height:
-            # Grow geometrically: re-creating the context (and re-uploading meshes) stays rare.
-            old = (gl.viewport_width, gl.viewport_height) if gl is not None else (512, 512)
-            size = (old[0] if width <= old[0] else max(width, 2 * old[0]),
-                    old[1] if height <= old[1] else max(height, 2 * old[1]))
-            if gl is not None:
-                gl.delete()
-            self._gl = gl = pyrender.OffscreenRenderer(*size)
         if gl._platform.supports_framebuffers():  # EGL: pyrender resizes its framebuffer itself
             gl.viewport_width, gl.viewport_height = width, height
             return gl.render(gl_scene, flags, seg_node_map)
