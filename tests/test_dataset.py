@@ -17,7 +17,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import trimesh
 from click.testing import CliRunner
 
 from synthgen.cli import main
@@ -25,12 +24,11 @@ from synthgen.dataset import writer
 from synthgen.dataset.backgrounds import demo_backgrounds
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.export import export, read_dota, read_yolo_obb
-from synthgen.dataset.sheet import COLOURS_BGR, show
+from synthgen.dataset.sheet import COLOURS_BGR
 from synthgen.dataset.validate import validate
 from synthgen.errors import UserError
 from synthgen.geometry import angle_diff_deg, angle_period, rbox_to_polygon
-from synthgen.meshes.canonical import stable_poses
-from synthgen.meshes.primitive import Primitive, labelled_faces
+from library_objects import write_can_and_box
 
 SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.35:0.7", viewpoints=5,
              objects_per_image=(1, 4), split=(0.6, 0.2, 0.2))
@@ -38,27 +36,10 @@ CLI_SMALL = ["--camera", "custom", "--width", "160", "--height", "120", "--fx", 
              "--viewpoints", "5", "--objects-per-image", "1:4", "--split", "0.6:0.2:0.2"]
 
 
-def _write_object(library: Path, name: str, kind: str, dims: dict, mesh: trimesh.Trimesh, top_rgb) -> None:
-    """A library object written directly in the primitive.json schema (no scan fitting needed)."""
-    colours = np.tile([150, 150, 160, 255], (len(mesh.faces), 1))
-    colours[mesh.face_normals[:, 2] > 0.9, :3] = top_rgb
-    mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=colours.astype(np.uint8))
-    folder = library / name
-    folder.mkdir(parents=True)
-    mesh.export(folder / "mesh.glb")
-    primitive = Primitive(name, kind, dims, labelled_faces(kind, dims), stable_poses(kind, dims), 0.2, 0.99)
-    (folder / "primitive.json").write_text(json.dumps(primitive.to_json()))
-
-
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     root = tmp_path_factory.mktemp("inputs")
-    can = trimesh.creation.cylinder(radius=0.035, height=0.1, sections=64)
-    can.apply_translation([0, 0, 0.05])
-    _write_object(root / "meshes", "can", "cylinder", {"radius": 0.035, "height": 0.1}, can, (220, 40, 40))
-    box = trimesh.creation.box((0.12, 0.08, 0.05))
-    box.apply_translation([0, 0, 0.025])
-    _write_object(root / "meshes", "box", "box", {"extents": [0.12, 0.08, 0.05]}, box, (240, 200, 30))
+    write_can_and_box(root / "meshes")
     demo_backgrounds(root / "backgrounds", n=4, size=(200, 150))
     return root
 
@@ -185,7 +166,8 @@ def test_coco_files_load_in_pycocotools_and_validate(dataset, tmp_path):
 
 def test_export_round_trips(dataset):
     export(dataset, "dota")
-    export(dataset, "yolo-obb")
+    result = CliRunner().invoke(main, ["export", str(dataset), "--format", "yolo-obb"])
+    assert result.exit_code == 0, result.output
     checked = 0
     for split in ("train", "val", "test"):
         doc = json.loads((dataset / "annotations" / f"instances_{split}.json").read_text())
@@ -215,8 +197,9 @@ def test_export_round_trips(dataset):
 
 
 def test_contact_sheet_draws_both_shapes(dataset, tmp_path):
-    sheet = show(dataset, 9, tmp_path / "sheet.png")
-    image = cv2.imread(str(sheet))
+    result = CliRunner().invoke(main, ["show", str(dataset), "--n", "9", "--out", str(tmp_path / "sheet.png")])
+    assert result.exit_code == 0, result.output
+    image = cv2.imread(str(tmp_path / "sheet.png"))
     assert image.shape == (3 * 240, 3 * 320, 3)
     for colour in COLOURS_BGR.values():
         assert np.all(image == colour, axis=2).sum() > 20

@@ -4,15 +4,12 @@ without Ray the backend says how to install it."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-import trimesh
 from click.testing import CliRunner
 
 from synthgen.cli import main
@@ -21,8 +18,7 @@ from synthgen.dataset.backgrounds import demo_backgrounds
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.ray_backend import RayBackend, select_backend
 from synthgen.errors import UserError
-from synthgen.meshes.canonical import stable_poses
-from synthgen.meshes.primitive import Primitive, labelled_faces
+from library_objects import write_can_and_box
 
 N = 60
 SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.35:0.7", viewpoints=4,
@@ -32,26 +28,10 @@ CLI_SMALL = ["--camera", "custom", "--width", "160", "--height", "120", "--fx", 
 COMMAND = "synthgen render (test)"  # one recorded command, so the run file and dataset.json compare too
 
 
-def _add_object(library: Path, name: str, kind: str, dims: dict, mesh: trimesh.Trimesh) -> None:
-    """A library object written straight in the primitive.json schema (no scan fitting needed)."""
-    colours = np.tile([150, 150, 160, 255], (len(mesh.faces), 1))
-    colours[mesh.face_normals[:, 2] > 0.9, :3] = (220, 60, 40)
-    mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=colours.astype(np.uint8))
-    (library / name).mkdir(parents=True)
-    mesh.export(library / name / "mesh.glb")
-    primitive = Primitive(name, kind, dims, labelled_faces(kind, dims), stable_poses(kind, dims), 0.2, 0.99)
-    (library / name / "primitive.json").write_text(json.dumps(primitive.to_json()))
-
-
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     root = tmp_path_factory.mktemp("inputs")
-    can = trimesh.creation.cylinder(radius=0.035, height=0.1, sections=48)
-    can.apply_translation([0, 0, 0.05])
-    _add_object(root / "meshes", "can", "cylinder", {"radius": 0.035, "height": 0.1}, can)
-    box = trimesh.creation.box((0.12, 0.08, 0.05))
-    box.apply_translation([0, 0, 0.025])
-    _add_object(root / "meshes", "box", "box", {"extents": [0.12, 0.08, 0.05]}, box)
+    write_can_and_box(root / "meshes", sections=48)
     demo_backgrounds(root / "backgrounds", n=3, size=(200, 150))
     return root
 

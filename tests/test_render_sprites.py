@@ -7,8 +7,8 @@ import math
 import cv2
 import numpy as np
 import pytest
-import trimesh
 
+from library_objects import box_mesh, can_mesh, write_object
 from synthgen.errors import UserError
 from synthgen.geometry import conic_to_ellipse
 from synthgen.meshes import load_library
@@ -27,24 +27,14 @@ CAMERA = make_camera("default", 320, 240)
 VIEW = Viewpoint(math.radians(55), 0.7, 0.45, 0.4)
 
 
-def _write_object(library, name, kind, dims, mesh, texture="missing"):
-    folder = library / name
-    folder.mkdir(parents=True)
-    mesh.export(folder / "mesh.glb")
-    primitive = Primitive(name, kind, dims, labelled_faces(kind, dims),
-                          [{"T_rest_mesh": np.eye(4).tolist(), "probability": 1.0}], 0.2, 0.98, texture=texture)
-    (folder / "primitive.json").write_text(json.dumps(primitive.to_json()))
-
-
 @pytest.fixture(scope="module")
 def library(tmp_path_factory):
     root = tmp_path_factory.mktemp("library")
-    can = trimesh.creation.cylinder(radius=0.035, height=0.11, sections=96)
-    can.apply_translation([0, 0, 0.055])
-    _write_object(root, "can", "cylinder", {"radius": 0.035, "height": 0.11}, can)
-    box = trimesh.creation.box((0.1, 0.06, 0.04))
-    box.apply_translation([0, 0, 0.02])
-    _write_object(root, "box", "box", {"extents": [0.1, 0.06, 0.04]}, box)
+    upright = [{"T_rest_mesh": np.eye(4).tolist(), "probability": 1.0}]
+    write_object(root, "can", "cylinder", {"radius": 0.035, "height": 0.11},
+                 can_mesh({"radius": 0.035, "height": 0.11}, sections=96), texture="missing", poses=upright)
+    write_object(root, "box", "box", {"extents": [0.1, 0.06, 0.04]}, box_mesh({"extents": [0.1, 0.06, 0.04]}),
+                 texture="missing", poses=upright)
     return root
 
 

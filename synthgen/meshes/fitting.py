@@ -225,29 +225,15 @@ def _face_planes(coord: np.ndarray, on_face: np.ndarray) -> tuple[float, float]:
             float(np.median(hi)) if len(hi) else float(np.percentile(coord, 99)))
 
 
-def _circle_2d(xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic (Kasa) circle fit, refitted twice on the 80 % closest points."""
-    keep = np.ones(len(xy), dtype=bool)
-    for _ in range(3):
-        a = np.column_stack([xy[keep], np.ones(keep.sum())])
-        b = (xy[keep] ** 2).sum(axis=1)
-        sol = np.linalg.lstsq(a, b, rcond=None)[0]
-        centre = sol[:2] / 2
-        radius = float(np.sqrt(max(sol[2] + centre @ centre, 1e-12)))
-        err = np.abs(np.linalg.norm(xy - centre, axis=1) - radius)
-        keep = err <= np.quantile(err, 0.8)
-    return centre, radius
-
-
-def _sphere_3d(pts: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic sphere fit, refitted twice on the 80 % closest points."""
+def _hypersphere(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kasa) circle (2-D) or sphere (3-D) fit, refitted twice on the 80 % closest points."""
     keep = np.ones(len(pts), dtype=bool)
     for _ in range(3):
         a = np.column_stack([pts[keep], np.ones(keep.sum())])
         b = (pts[keep] ** 2).sum(axis=1)
         sol = np.linalg.lstsq(a, b, rcond=None)[0]
-        centre = sol[:3] / 2
-        radius = float(np.sqrt(max(sol[3] + centre @ centre, 1e-12)))
+        centre = sol[:-1] / 2
+        radius = float(np.sqrt(max(sol[-1] + centre @ centre, 1e-12)))
         err = np.abs(np.linalg.norm(pts - centre, axis=1) - radius)
         keep = err <= np.quantile(err, 0.8)
     return centre, radius
@@ -281,7 +267,7 @@ def fit_cylinder(pts: np.ndarray, nrm: np.ndarray) -> Fit:
     local = pts @ R0
     c = nrm @ R0[:, 2]
     side = np.abs(c) < 0.5
-    centre_xy, radius = _circle_2d(local[side if side.sum() >= 10 else slice(None), :2])
+    centre_xy, radius = _hypersphere(local[side if side.sum() >= 10 else slice(None), :2])
     z0, z1 = _face_planes(local[:, 2], np.abs(c) > 0.8)
     x0 = np.array([0, 0, *centre_xy, (z0 + z1) / 2, radius, z1 - z0])
     scale = _tolerance(max(2 * radius, z1 - z0))
@@ -317,7 +303,7 @@ def fit_box(pts: np.ndarray, nrm: np.ndarray) -> Fit:
 
 def fit_sphere(pts: np.ndarray, nrm: np.ndarray) -> Fit:
     """Robust sphere fit to surface samples (see the module docstring)."""
-    centre0, radius0 = _sphere_3d(pts)
+    centre0, radius0 = _hypersphere(pts)
     scale = _tolerance(2 * radius0)
 
     def residuals(x):
