@@ -40,11 +40,12 @@ bench: setup
 
 ## Train the cpu detector on datasets/demo (rendered first when missing), then evaluate it beside the
 ## classical baseline on the test split. Checkpoints: runs/train/best.pt and last.pt; re-running resumes.
-## --lr 1e-2 rather than the paper's 1e-3: from scratch in a half-hour budget, 1e-3 lags far behind
-## (measured: train loss 27.9 vs 19.2 after 10 epochs of 300 images), the schedule's shape is the paper's.
+## From scratch in about half an hour (50 epochs of the 240 demo images), two measured departures from the
+## paper's settings (see detector/loss.py, detector/train.py): --lr 1e-2 (1e-3 lags: train loss 27.9 vs
+## 19.2 after 10 epochs of 300 images) and --positive-iou 0.5 (val mAP@0.5 0.12 vs 0.02 after 4 epochs).
 train: setup
 	@test -f datasets/demo/annotations/instances_train.json || $(MAKE) dataset
-	$(BIN)/synthgen train --data datasets/demo --preset cpu --out runs/train --lr 1e-2 --resume
+	$(BIN)/synthgen train --data datasets/demo --preset cpu --out runs/train --epochs 50 --lr 1e-2 --positive-iou 0.5 --resume
 	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/demo --split test --out runs/eval
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector

@@ -18,17 +18,21 @@ import click
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-3, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
 @click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
+@click.option("--positive-iou", type=float, default=None,
+              help="Also make every anchor of a label's cell with centred IoU >= this responsible "
+                   "(default: the paper's single best anchor).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
-def train(data, preset, out, epochs, batch, img, device, lr, angle_loss, seed, workers, no_augment, resume):
+def train(data, preset, out, epochs, batch, img, device, lr, angle_loss, positive_iou, seed, workers, no_augment,
+          resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split."""
     from detector.train import train as train_fn
 
     summary = train_fn(data, preset=preset, out=out, epochs=epochs, batch=batch, img=img, device=device,
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
-                       augment=not no_augment)
+                       augment=not no_augment, positive_iou=positive_iou)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

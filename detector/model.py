@@ -90,6 +90,10 @@ class RotatedDetector(nn.Module):
         self.head = MRFHead(config.neck, config.num_anchors, config.num_classes)
         self.register_buffer("anchors", anchors.float().clone())  # (A, 3): pw, ph px; angle deg
         self._init_confidence_bias()
+        # channels-last is oneDNN's fast layout on the CPU (and the tensor cores' on a GPU); interleaved
+        # A/B runs of the cpu preset here: batch-8 training step 2.30 vs 2.66 s, batch-1 inference
+        # 18 vs 13 img/s (1 thread, machine shared).
+        self.to(memory_format=torch.channels_last)
 
     def _init_confidence_bias(self, prior: float = 0.01) -> None:
         """Start every confidence at ``prior``: with ~10^4 anchors and a handful of objects, a 0.5 start
@@ -98,7 +102,7 @@ class RotatedDetector(nn.Module):
         bias[:, 5] = -math.log((1 - prior) / prior)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        fm1, fm2, fm3 = self.ifpf(self.backbone(images))
+        fm1, fm2, fm3 = self.ifpf(self.backbone(images.contiguous(memory_format=torch.channels_last)))
         return self.head(fm1, self.inception(fm2), fm3)
 
 

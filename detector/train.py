@@ -1,7 +1,8 @@
 """Training: SGD with momentum on the paper's schedule, a checkpoint every epoch, resumable, logged.
 
 Schedule (the paper's): learning rate ``lr`` (1e-3) for the first two thirds of all iterations, then
-``lr / 10``. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first iterations -- from
+``lr / 10``. From scratch in a half-hour budget 1e-3 lags (cpu preset, 300 rendered images at 256,
+10 epochs: training loss 27.9 at 1e-3 vs 19.2 at 1e-2), so ``make train`` passes ``--lr 1e-2``. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first iterations -- from
 scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough to blow up
 the batch-norm statistics.
 
@@ -79,7 +80,7 @@ def _write_log(out: Path, history: list[dict]) -> None:
 def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train", epochs: int = 30, batch: int = 8,
           img: int | None = None, device: str = "auto", resume: bool = False, seed: int = 0, lr: float = 1e-3,
           momentum: float = 0.9, weight_decay: float = 5e-4, angle_loss: str = "periodic", burn_in: int = 200,
-          workers: int | None = None, augment: bool = True) -> dict:
+          workers: int | None = None, augment: bool = True, positive_iou: float | None = None) -> dict:
     """Train a detector on ``DATA``'s train split; returns the summary of the last epoch.
 
     ``resume``: continue the run in ``OUT`` from its ``last.pt`` (starting fresh when there is none).
@@ -105,9 +106,11 @@ def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train",
     if resume and last.exists():
         ckpt = load_checkpoint(last, "cpu")
         config = ModelConfig.from_json(ckpt["config"])
-        if ckpt["args"]["preset"] != preset or ckpt["args"]["angle_loss"] != angle_loss:
-            raise UserError(f"{last} was trained with --preset {ckpt['args']['preset']} --angle-loss "
-                            f"{ckpt['args']['angle_loss']}; resume with the same flags or choose another --out")
+        stored = ckpt["args"]
+        if (stored["preset"], stored["angle_loss"], stored.get("positive_iou")) != (preset, angle_loss, positive_iou):
+            raise UserError(f"{last} was trained with --preset {stored['preset']} --angle-loss {stored['angle_loss']}"
+                            f" --positive-iou {stored.get('positive_iou')}; resume with the same flags or choose "
+                            "another --out")
         anchors = torch.as_tensor(ckpt["anchors"])
     else:
         ckpt = None
@@ -140,7 +143,7 @@ def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train",
     total = epochs * steps_per_epoch
     args = {"data": str(data), "preset": preset, "epochs": epochs, "batch": batch, "img": config.img, "seed": seed,
             "lr": lr, "momentum": momentum, "weight_decay": weight_decay, "angle_loss": angle_loss,
-            "burn_in": burn_in, "augment": augment}
+            "burn_in": burn_in, "augment": augment, "positive_iou": positive_iou}
     summary = history[-1] if history else {}
     for epoch in range(start_epoch, epochs):
         t0 = time.perf_counter()
@@ -159,7 +162,7 @@ def train(data: str | Path, preset: str = "cpu", out: str | Path = "runs/train",
             x = images.to(dev, non_blocking=True).float() / 255
             with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
                 raw = model(x)
-            loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss)
+            loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou)
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(optimizer)

@@ -22,7 +22,7 @@ from detector.evaluate import average_precision, compute_metrics
 from detector.loss import angle_term, build_targets, detection_loss
 from detector.model import PRESETS, RotatedDetector, decode, preset_config
 from synthgen.errors import UserError
-from synthgen.geometry import angle_diff_deg, rbox_to_polygon
+from synthgen.geometry import rbox_to_polygon
 
 torch.set_num_threads(1)
 
@@ -210,6 +210,16 @@ def test_periodic_angle_term_ignores_circle_angles_and_square_quarter_turns():
     assert float(angle_term(torch.deg2rad(rect.dangle_deg + 90.0), rect, "periodic")) > 0.2
 
 
+def test_positive_iou_adds_responsible_anchors_and_keeps_the_best():
+    label = _label(1, 60.0, 20.0, -45.0)  # exactly anchor 5
+    single = build_targets(label, ANCHORS, (5, 5), "periodic")
+    assert single.a.tolist() == [5]
+    assert build_targets(label, ANCHORS, (5, 5), "periodic", positive_iou=1.5).a.tolist() == [5]
+    several = build_targets(label, ANCHORS, (5, 5), "periodic", positive_iou=0.3)
+    assert 5 in several.a.tolist() and len(several.a) > 1
+    assert len(set(several.gx.tolist())) == 1 and torch.all(several.offset_xy == several.offset_xy[0])
+
+
 @pytest.mark.parametrize("mode", ["paper", "periodic"])
 def test_loss_gradient_vanishes_on_the_encoded_target(mode):
     """Raw outputs that encode a label exactly are a stationary point of the box terms."""
@@ -338,3 +348,14 @@ def test_classical_baseline_finds_clean_drawn_shapes(tmp_path):
         gts.append(_gt(*[[0 if s == "ellipse" else 1, *r] for s, r in labels]))
     metrics, _ = compute_metrics(preds, gts)
     assert metrics["mAP@0.5"] > 0.8, metrics
+
+
+def test_learning_rate_follows_the_papers_two_step_schedule_after_burn_in():
+    from detector.train import learning_rate
+
+    total, lr = 300, 1e-3
+    assert learning_rate(0, total, lr, burn_in=10) == pytest.approx(lr * (1 / 10) ** 4)
+    assert learning_rate(9, total, lr, burn_in=10) == lr
+    assert learning_rate(199, total, lr, burn_in=10) == lr
+    assert learning_rate(200, total, lr, burn_in=10) == pytest.approx(lr / 10)
+    assert learning_rate(299, total, lr, burn_in=0) == pytest.approx(lr / 10)

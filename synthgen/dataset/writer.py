@@ -62,7 +62,7 @@ def command_line(config: RenderConfig) -> str:
 
 def _prepare_out(config: RenderConfig, command: str, overwrite: bool) -> Path:
     """Create or check OUT: resume the same command, refuse another, start over with ``overwrite``."""
-    out = config.out
+    out, fingerprint = config.out, config.fingerprint()
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} is a file: pass a folder for the dataset")
     run_file = out / RUN_FILE
@@ -77,13 +77,13 @@ def _prepare_out(config: RenderConfig, command: str, overwrite: bool) -> Path:
                     shutil.rmtree(p)
                 else:
                     p.unlink()
-        elif previous["fingerprint"] != config.fingerprint():
-            changed = sorted(k for k in config.fingerprint() if previous["fingerprint"].get(k) != config.fingerprint()[k])
+        elif previous["fingerprint"] != fingerprint:
+            changed = sorted(k for k in fingerprint if previous["fingerprint"].get(k) != fingerprint[k])
             raise UserError(f"--out {out} was rendered by a different command (it differs in {', '.join(changed)}): "
                             f"re-run '{previous['command']}' to resume it, or add --overwrite to start over")
     if not run_file.is_file():
         try:
-            atomic.write_json(run_file, {"fingerprint": config.fingerprint(), "command": command})
+            atomic.write_json(run_file, {"fingerprint": fingerprint, "command": command})
         except OSError as exc:
             raise _write_error(exc, out) from None
     return out
