@@ -123,24 +123,6 @@ def render(client, camera: Camera, lighting: CellLighting = CellLighting(), near
     return RGBD(rgb, depth, body)
 
 
-def deproject(camera: Camera, uv_px: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
-    """World points (N, 3) at pixels ``uv_px`` (N, 2) with depths ``depth_m`` (N,) along the optical axis."""
-    uv = np.atleast_2d(np.asarray(uv_px, dtype=float))
-    z = np.asarray(depth_m, dtype=float).reshape(-1)
-    rays_cam = np.linalg.solve(camera.K, np.vstack([uv.T, np.ones(len(uv))]))  # (3, N) with z = 1
-    pts_cam = rays_cam * z
-    return (camera.T_world_cam[:3, :3] @ pts_cam).T + camera.T_world_cam[:3, 3]
-
-
-def ray_plane(camera: Camera, uv_px: np.ndarray, plane_z_world: float) -> np.ndarray:
-    """World points (N, 3) where the rays through ``uv_px`` meet the horizontal plane z = ``plane_z_world``."""
-    uv = np.atleast_2d(np.asarray(uv_px, dtype=float))
-    rays_world = camera.T_world_cam[:3, :3] @ np.linalg.solve(camera.K, np.vstack([uv.T, np.ones(len(uv))]))
-    origin = camera.T_world_cam[:3, 3]
-    t = (plane_z_world - origin[2]) / rays_world[2]
-    return (origin[:, None] + rays_world * t).T
-
-
 # --------------------------------------------------------------------------------------------------
 # Depth noise
 

@@ -23,10 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from grasp.camera import deproject, ray_plane
 from grasp.cell import HOME_Q, Cell, top_down_tcp
 from grasp.perception import Seen, face_polygon_px
-from synthgen.geometry import polygon_area, polygon_iou, polygon_to_rbox
+from synthgen.geometry import deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points
 from synthgen.scene import Camera
 
 CENTRE_WINDOW = 0.3       # depth window radius, as a fraction of the face's smaller half-size (px)
@@ -106,8 +105,8 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> F
     z_cam = face_depth(seen, depths)
     if z_cam is None:
         return None
-    top_z = float(deproject(camera, seen.rbox[:2], [z_cam])[0, 2])
-    poly = ray_plane(camera, face_polygon_px(seen), top_z)[:, :2]
+    top_z = float(deproject_points(camera.K, camera.T_world_cam, seen.rbox[:2], [z_cam])[0, 2])
+    poly = ray_plane_points(camera.K, camera.T_world_cam, face_polygon_px(seen), top_z)[:, :2]
     fit = polygon_to_rbox(poly)  # world xy metres; centre = area centroid
     if seen.shape == "ellipse":
         width = length = 2.0 * float(np.sqrt(polygon_area(poly) / np.pi))

@@ -8,11 +8,11 @@ import trimesh
 
 from grasp import cell as cl
 from grasp import ik, motion, ur5
-from grasp.camera import RGBD, deproject, noisy_depth, ray_plane
+from grasp.camera import RGBD, noisy_depth
 from grasp.grasp_pose import locate_face
 from grasp.perception import Label, OraclePerception, Seen, capture_stream, group_detections, oracle_labels
 from grasp.trials import Attempt, Recorder, run_single
-from synthgen.geometry import project_points
+from synthgen.geometry import deproject_points, project_points, ray_plane_points
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -92,14 +92,14 @@ def test_deprojection_round_trip_within_1mm(cell, objects):
     top_z = 0.09
     cam = cell.camera
     pixels = np.array([[u, v] for u in range(0, cam.width, 7) for v in range(0, cam.height, 7)], float)
-    pts = ray_plane(cam, pixels, top_z)  # the 3-D points those pixel centres see on the top plane
+    pts = ray_plane_points(cam.K, cam.T_world_cam, pixels, top_z)  # the 3-D points those pixel centres see on the top plane
     on_box = (np.abs(pts[:, 0] - 0.52) < 0.07) & (np.abs(pts[:, 1] - 0.03) < 0.03)
     pts, pixels = pts[on_box], pixels[on_box]
     assert len(pts) > 20
     uv = project_points(cam.K, cam.T_cam_world, pts)
     np.testing.assert_allclose(uv, pixels, atol=1e-6)
     depth = frame.depth_m[pixels[:, 1].astype(int), pixels[:, 0].astype(int)]
-    back = deproject(cam, uv, depth)
+    back = deproject_points(cam.K, cam.T_world_cam, uv, depth)
     assert np.max(np.linalg.norm(back - pts, axis=1)) < 1e-3
 
 
@@ -119,12 +119,12 @@ def test_zed_depth_error_grows_with_distance_squared_and_glossy_tops_have_holes(
     from grasp.camera import CellLighting
 
     cam = cell.camera
-    centre = ray_plane(cam, [[cam.cx, cam.cy]], 0.1)[0]  # the plane point at the image centre
+    centre = ray_plane_points(cam.K, cam.T_world_cam, [[cam.cx, cam.cy]], 0.1)[0]  # the plane point at the image centre
     to_eye = (cam.position_world - centre) / np.linalg.norm(cam.position_world - centre)
     mirror = CellLighting(toward_light_world=tuple(np.array([-1, -1, 1]) * to_eye))  # its mirror about +z
     flat = np.full(depth.shape, 0.0, np.float32)
     uv = np.array([[u, v] for v in range(cam.height) for u in range(cam.width)], float)
-    flat[:] = (cam.T_cam_world[:3, :3] @ ray_plane(cam, uv, 0.1).T + cam.T_cam_world[:3, 3:4])[2].reshape(depth.shape)
+    flat[:] = (cam.T_cam_world[:3, :3] @ ray_plane_points(cam.K, cam.T_world_cam, uv, 0.1).T + cam.T_cam_world[:3, 3:4])[2].reshape(depth.shape)
     body = np.full(depth.shape, 7, np.int32)
     glossy = noisy_depth(RGBD(frame.rgb, flat, body), cam, "zed", rng, frozenset({7}), mirror)
     matte = noisy_depth(RGBD(frame.rgb, flat, body), cam, "zed", rng, frozenset(), mirror)

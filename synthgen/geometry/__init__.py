@@ -43,10 +43,13 @@ from synthgen.geometry.ellipse import (
 from synthgen.geometry.iou import ellipse_iou, polygon_iou, rbox_iou
 from synthgen.geometry.projection import (
     circle_frame,
+    deproject_points,
+    pixel_rays,
     plane_homography,
     project_circle,
     project_points,
     project_sphere,
+    ray_plane_points,
 )
 from synthgen.geometry.rbox import (
     normalize_rbox,
@@ -91,7 +94,10 @@ __all__ = [
     "polygon_iou",
     "polygon_to_rbox",
     "project_circle",
+    "deproject_points",
+    "pixel_rays",
     "project_points",
+    "ray_plane_points",
     "project_sphere",
     "rbox_axes",
     "rbox_iou",

@@ -26,6 +26,29 @@ def project_points(K, T_cam_world, pts_world):
     return uvw[..., :2] / uvw[..., 2:3]
 
 
+def pixel_rays(K, T_world_cam, uv_px):
+    """World-frame rays ``(N, 3)`` through pixels ``uv_px (N, 2)``, scaled so their camera z is 1."""
+    T = _rigid(T_world_cam, "T_world_cam")
+    uv = np.atleast_2d(np.asarray(uv_px, dtype=np.float64))
+    rays_cam = np.linalg.solve(np.asarray(K, dtype=np.float64), np.vstack([uv.T, np.ones(len(uv))]))
+    return (T[:3, :3] @ rays_cam).T
+
+
+def deproject_points(K, T_world_cam, uv_px, depth_m):
+    """World points ``(N, 3)`` seen at pixels ``uv_px (N, 2)`` with depths ``depth_m (N,)`` along the
+    optical axis (the inverse of :func:`project_points` given registered depth)."""
+    z = np.asarray(depth_m, dtype=np.float64).reshape(-1, 1)
+    return pixel_rays(K, T_world_cam, uv_px) * z + np.asarray(T_world_cam, dtype=np.float64)[:3, 3]
+
+
+def ray_plane_points(K, T_world_cam, uv_px, plane_z_world):
+    """World points ``(N, 3)`` where the rays through ``uv_px`` meet the horizontal plane ``z = plane_z_world``."""
+    rays_world = pixel_rays(K, T_world_cam, uv_px)
+    origin = np.asarray(T_world_cam, dtype=np.float64)[:3, 3]
+    t = (plane_z_world - origin[2]) / rays_world[:, 2:3]
+    return origin + rays_world * t
+
+
 def plane_homography(K, T_cam_plane):
     """``H (3, 3)`` taking ``(x, y, 1)`` on the plane ``z = 0`` of frame "plane" to homogeneous pixels.
 
