@@ -91,7 +91,7 @@ def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path
     result = _cli("eval", "--weights", trained / "last.pt", "--weights", "classical", "--data", rendered8,
                   "--split", "train", "--out", tmp_path, "--device", "cpu")
     assert result.exit_code == 0, result.output
-    rows = result.output.strip().splitlines()
+    rows = result.stdout.strip().splitlines()
     assert rows[0].startswith("detector") and rows[2].startswith("last") and rows[3].startswith("classical")
     for name in ("last", "classical"):
         assert set(json.loads((tmp_path / name / "eval.json").read_text())) == EVAL_KEYS
