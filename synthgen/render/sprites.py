@@ -36,7 +36,7 @@ __all__ = ["FaceLabel", "Sprite", "SpriteCache", "load_sprite", "render_sprite",
            "save_sprite"]
 
 #: Bump when a change to rendering or labelling alters sprite contents: old cache entries then miss.
-SPRITE_FORMAT = 1
+SPRITE_FORMAT = 2  # 2: the fixed-size OSMesa buffer (renders no longer depend on history)
 CANVAS_MARGIN_PX = 2
 
 
