@@ -8,6 +8,9 @@
    face in the world without perspective bias: its area centroid is the grasp centre (the ellipse
    centre is not the circle centre's image), its extents the object's width, and for a box the
    direction of its shorter side the closing direction of the fingers.
+   For a rectangle the detector's outline is then replaced by the face refit from depth
+   (:func:`refit_top_face`): a rotated box's rbox can be off by 15-20 degrees and clip part of a large
+   face, while the registered depth shows the whole flat top. Both perception modes take this step.
 3. Grasp depth from the primitive's height (the top plane above the table): the fingertips go down
    half the height, at most the finger length less a margin, never closer than 1 cm to the table.
 4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face); cylinders
@@ -18,6 +21,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -25,7 +29,8 @@ import numpy as np
 
 from grasp.cell import HOME_Q, Cell, top_down_tcp
 from grasp.perception import Seen, face_polygon_px
-from synthgen.geometry import deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points
+from synthgen.geometry import (deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points,
+                               rbox_to_polygon)
 from synthgen.scene import Camera
 
 CENTRE_WINDOW = 0.3       # depth window radius, as a fraction of the face's smaller half-size (px)
@@ -38,6 +43,10 @@ CLEARANCE_STEPS = (0.0, 0.005, 0.01, 0.02, 0.03)  # m: the margins tested around
 ENOUGH_CLEARANCE = 0.02   # beyond this, more free space does not make a grasp better
 CYLINDER_YAWS = 12
 WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
+PLANE_TOLERANCE = 0.006   # m: a pixel is on the top plane when its deprojected height is this close to it
+MIN_PLANE_PIXELS = 40     # fewer top-plane pixels than this: keep the detector's outline
+MAX_REFIT_GROWTH = 4.0    # a refit face larger than this times the detected one leaked: keep the detection
+MIN_TOP_HEIGHT = 0.01     # m: a "face" this close to the table is the table, not an object
 
 
 @dataclass(frozen=True)
@@ -100,13 +109,65 @@ def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
     return None
 
 
+def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], top_z: float,
+                   detected_xy: np.ndarray) -> np.ndarray | None:
+    """The top face's outline (4, 2) in world xy refit from depth, or None when depth cannot tell.
+
+    What: the per-pixel median depth of the frames is deprojected; the pixels whose height is within
+    ``PLANE_TOLERANCE`` of the top plane and connected to the face's centre pixel are the top face;
+    their rays cut the top plane, and the minimum-area rectangle of those points (grown by one pixel's
+    footprint, as pixel centres stop half a pixel short of each edge) is the face.
+    Why: the detector's rectangle angle is off by 13-21 degrees on average and its box may cover only
+    part of a large face; a wrong yaw or size makes the fingers close on a corner or miss. The depth
+    shows the flat top whole, as a real pipeline would segment it. ``None`` (keep the detection)
+    when fewer than ``MIN_PLANE_PIXELS`` are found or the segment is ``MAX_REFIT_GROWTH`` times the
+    detected face (it leaked into something of the same height).
+    """
+    stack = np.stack(depths).astype(np.float64)
+    stack[stack <= 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # pixels with no valid depth in any frame: NaN
+        depth = np.nanmedian(stack, axis=0)
+    H, W = depth.shape
+    v, u = np.nonzero(np.isfinite(depth))
+    uv = np.stack([u, v], axis=1).astype(np.float64)
+    z_world = deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u])[:, 2]
+    on_plane = np.zeros((H, W), np.uint8)
+    keep = np.abs(z_world - top_z) < PLANE_TOLERANCE
+    on_plane[v[keep], u[keep]] = 1
+    on_plane = cv2.morphologyEx(on_plane, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))  # bridge noise pinholes
+    _, labels = cv2.connectedComponents(on_plane, connectivity=8)
+    near = labels[_disk_mask((H, W), seen.rbox[:2], max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2))]
+    near = near[near > 0]
+    if near.size == 0:
+        return None
+    vs, us = np.nonzero(labels == np.bincount(near).argmax())
+    if len(us) < MIN_PLANE_PIXELS:
+        return None
+    pts_xy = ray_plane_points(camera.K, camera.T_world_cam, np.stack([us, vs], 1).astype(np.float64), top_z)[:, :2]
+    (cx, cy), (w, h), angle = cv2.minAreaRect(pts_xy.astype(np.float32))
+    pixel_m = np.sqrt(polygon_area(detected_xy) / max(1.0, polygon_area(face_polygon_px(seen))))
+    rbox = np.array([cx, cy, w + pixel_m, h + pixel_m, angle], float)
+    if rbox[2] * rbox[3] > MAX_REFIT_GROWTH * polygon_area(detected_xy):
+        return None
+    return rbox_to_polygon(rbox)
+
+
 def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> Face3D | None:
-    """The face in the world from its centre pixel and depth (see the module docstring), or None."""
+    """The face in the world from its centre pixel and depth (see the module docstring), or None.
+
+    None too when the "face" lies on the table (below ``MIN_TOP_HEIGHT``): a false detection.
+    """
     z_cam = face_depth(seen, depths)
     if z_cam is None:
         return None
     top_z = float(deproject_points(camera.K, camera.T_world_cam, seen.rbox[:2], [z_cam])[0, 2])
+    if top_z < MIN_TOP_HEIGHT:
+        return None
     poly = ray_plane_points(camera.K, camera.T_world_cam, face_polygon_px(seen), top_z)[:, :2]
+    if seen.shape == "rectangle":
+        refit = refit_top_face(camera, seen, depths, top_z, poly)
+        poly = poly if refit is None else refit
     fit = polygon_to_rbox(poly)  # world xy metres; centre = area centroid
     if seen.shape == "ellipse":
         width = length = 2.0 * float(np.sqrt(polygon_area(poly) / np.pi))
@@ -115,6 +176,20 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> F
         length, width = float(fit[2]), float(fit[3])
         short_yaw = float(np.radians(fit[4]) + np.pi / 2)
     return Face3D(seen, np.array([fit[0], fit[1], top_z]), poly, width, length, short_yaw)
+
+
+def distinct_faces(faces: list[Face3D], max_iou: float = 0.5) -> list[Face3D]:
+    """The faces, best score first, without those that overlap a better one by more than ``max_iou``.
+
+    Why: at the grasp's low detection threshold one face can be detected twice (two rboxes, or an
+    ellipse and a rectangle); refit from depth they are the same face, and a twin would count as a
+    neighbour in the way of the fingers.
+    """
+    kept: list[Face3D] = []
+    for f in sorted(faces, key=lambda f: -f.seen.score):
+        if all(polygon_iou(f.polygon_xy, k.polygon_xy) <= max_iou for k in kept):
+            kept.append(f)
+    return kept
 
 
 def _rectangle(centre_xy, axis_yaw, half_along, half_across) -> np.ndarray:

@@ -7,7 +7,12 @@ control failures:
   :mod:`synthgen.geometry` (a cylinder's top circle -> the image conic -> its ellipse; a box's top face
   -> the projected quadrilateral -> its best rotated rectangle), for every top face at least half
   visible in the frame (by the renderer's per-pixel body ids) and inside the image.
-* ``detector`` -- the trained network, ``detector.load(W).detect(image_bgr)``.
+* ``detector`` -- the trained network, ``detector.load(W).detect(image_bgr, conf=...)`` with a score
+  threshold per shape (``DETECT_CONF``): the detector's default 0.25 for ellipses, whose tops score
+  high (a lower one lets oversized low-score ellipses into a face's median), and 0.04 for rectangles,
+  as the large cereal box's top scores only 0.05-0.12 with the trained weights; a face must still be
+  found in half the frames and have its top above the table in depth (:func:`grasp.grasp_pose.locate_face`).
+  The ``classical`` OpenCV baseline keeps its own threshold (its score is a fit quality).
 
 The paper takes the median over 10 detections from the live stream. The scene is still while the arm
 waits, so its stream is one rendered view seen through the sensor 10 times: each frame gets its own
@@ -33,6 +38,7 @@ PERCEPTION_MODES = ("detector", "oracle")
 N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
+DETECT_CONF = {"ellipse": 0.25, "rectangle": 0.04}  # detector score threshold per shape (see above)
 
 
 @dataclass(frozen=True)
@@ -137,10 +143,15 @@ class DetectorPerception:
         from detector.detect import load  # torch is imported only on this path
 
         self.model = load(weights, device=device)
+        self.conf = None if str(weights) == "classical" else DETECT_CONF
 
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
-        return [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in self.model.detect(bgr)]
-                for bgr in stream.colour_bgr]
+        if self.conf is None:
+            found = [self.model.detect(bgr) for bgr in stream.colour_bgr]
+        else:
+            found = [[d for d in self.model.detect(bgr, conf=min(self.conf.values())) if d.score >= self.conf[d.shape]]
+                     for bgr in stream.colour_bgr]
+        return [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in dets] for dets in found]
 
 
 def group_detections(per_frame: list[list[Label]], min_frames: int | None = None) -> list[Seen]:

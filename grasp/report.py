@@ -136,7 +136,12 @@ def render_report(summaries: list[dict], notes: list[str]) -> str:
              "succeeds when every object is delivered with no failed attempt). Pybullet UR5 built from its DH "
              "parameters, a two-finger Robotiq-style gripper (see `grasp/gripper.py` for why not the 3-finger), "
              "a ZED-like RGB-D camera rendered by TinyRenderer; grasp centre from the detected face's centre "
-             "pixel and registered depth (median over 10 frames).", "",
+             "pixel and registered depth (median over 10 frames); a box's top face (both perception modes) is "
+             "then refit from depth -- the pixels on the top plane connected to the centre pixel, their "
+             "minimum-area rectangle on that plane -- so the grasp yaw and size do not take the detector's "
+             "rbox angle error (`grasp.grasp_pose.refit_top_face`; the detection is kept when depth shows "
+             "too little). Detector score threshold for the grasp: 0.25 for ellipses, 0.04 for rectangles.",
+             "",
              "## Summary beside the paper", ""]
     rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",
              f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-", "-")]

@@ -27,7 +27,7 @@ import numpy as np
 from grasp import motion
 from grasp.camera import CellLighting, look_at, render
 from grasp.cell import HOME_Q, Cell, SimObject, face_extent, footprint_radius, top_down_tcp, top_face
-from grasp.grasp_pose import ENOUGH_CLEARANCE, GraspPlan, locate_face, plan_grasp
+from grasp.grasp_pose import ENOUGH_CLEARANCE, GraspPlan, distinct_faces, locate_face, plan_grasp
 from grasp.perception import Seen, capture_stream, face_outline_px, group_detections
 from synthgen.geometry import angle_diff_deg
 from synthgen.scene import Camera
@@ -316,7 +316,7 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     recorder.top(stream.colour_bgr[0], seen)
     if not seen:
         return row(False, "not detected")
-    faces = [f for f in (locate_face(cell.camera, s, stream.depth_m) for s in seen) if f is not None]
+    faces = distinct_faces([f for f in (locate_face(cell.camera, s, stream.depth_m) for s in seen) if f is not None])
     if not faces:
         return row(False, "pose error", "no valid depth on any seen face")
     plans = [p for p in (plan_grasp(cell, f, [o for o in faces if o is not f]) for f in faces)

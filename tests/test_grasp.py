@@ -12,7 +12,7 @@ from grasp.camera import RGBD, noisy_depth
 from grasp.grasp_pose import locate_face
 from grasp.perception import Label, OraclePerception, Seen, capture_stream, group_detections, oracle_labels
 from grasp.trials import Attempt, Recorder, run_single
-from synthgen.geometry import deproject_points, project_points, ray_plane_points
+from synthgen.geometry import angle_diff_deg, deproject_points, project_points, ray_plane_points
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -163,6 +163,25 @@ def test_face_location_is_robust_to_depth_holes(cell, objects):
     assert np.linalg.norm(face.centre_world - [0.48, -0.06, 0.10]) < 2e-3
     assert abs(face.width - 0.066) < 2e-3
     assert uid in cell.placed
+
+
+def test_depth_refit_corrects_a_detection_rotated_20_degrees(cell, objects):
+    # A box turned 35 deg; the "detection" is its true rbox turned 20 deg and 20 % short along one side.
+    # The top face refit from depth must give the true closing direction, centre and width back.
+    cell.reset()
+    yaw = np.radians(35.0)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+    T[:3, 3] = [0.50, 0.05, 0.0]
+    cell.add_object(objects["box"], T)  # 0.15 x 0.07 x 0.09 m
+    stream = capture_stream(cell, "none", np.random.default_rng(6), colour_frames=1)
+    (label,) = oracle_labels(cell, stream.truth).values()
+    for error_deg in (20.0, -20.0):
+        rbox = label.rbox + [0, 0, -0.2 * label.rbox[2], 0, error_deg]
+        face = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m)
+        assert abs(angle_diff_deg(np.degrees(face.short_axis_yaw), 35.0 + 90.0)) < 2.0
+        assert np.linalg.norm(face.centre_world - [0.50, 0.05, 0.09]) < 3e-3
+        assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15) < 5e-3
 
 
 def test_scripted_grasp_of_a_known_cylinder_succeeds(cell, objects):
