@@ -18,8 +18,9 @@ from detector.data import prepare, read_image
 from detector.model import ModelConfig, RotatedDetector, decode
 from synthgen.errors import UserError
 from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
+from synthgen.pictures import SHAPE_COLOURS_BGR, write_png
 
-PINK, YELLOW, GREEN = (180, 105, 255), (0, 255, 255), (0, 255, 0)  # BGR
+GREEN = (0, 255, 0)  # BGR, the score text
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
@@ -131,10 +132,11 @@ def draw(image: np.ndarray, detections: list[Detection], thickness: int = 2) -> 
     for det in detections:
         cx, cy, w, h, angle = (float(v) for v in det.rbox)
         if det.shape == "ellipse":
-            cv2.ellipse(out, ((cx, cy), (w, h), angle), PINK, thickness, cv2.LINE_AA)
+            cv2.ellipse(out, ((cx, cy), (w, h), angle), SHAPE_COLOURS_BGR["ellipse"], thickness, cv2.LINE_AA)
         else:
             box = cv2.boxPoints(((cx, cy), (w, h), angle))
-            cv2.polylines(out, [np.round(box).astype(np.int32)], True, YELLOW, thickness, cv2.LINE_AA)
+            cv2.polylines(out, [np.round(box).astype(np.int32)], True, SHAPE_COLOURS_BGR["rectangle"], thickness,
+                          cv2.LINE_AA)
         cv2.putText(out, f"{det.score:.2f}", (int(cx) - 14, int(cy) + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, GREEN, 1,
                     cv2.LINE_AA)
     return out
@@ -156,7 +158,6 @@ def image_paths(source: str | Path) -> list[Path]:
 def detect(source: str | Path, weights: str | Path, out: str | Path = "runs/detect", conf: float = 0.25,
            device: str = "auto") -> list[Path]:
     """Detect in an image or every image of a folder; write each drawn as ``OUT/<name>.png``."""
-    from detector.plots import write_png
     from synthgen.progress import progress
 
     paths = image_paths(source)

@@ -24,7 +24,8 @@ import torch
 from detector.data import load_split, read_image
 from detector.detect import Detection, load
 from detector.model import CLASS_NAMES
-from detector.plots import line_chart, write_png
+from detector.plots import line_chart
+from synthgen.pictures import write_png
 from synthgen.atomic import write_json
 from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_matrix, rbox_iou_matrix
 from synthgen.progress import progress

@@ -61,8 +61,3 @@ def line_chart(series: dict[str, tuple], title: str, xlabel: str, ylabel: str, s
     return img
 
 
-def write_png(path, image: np.ndarray) -> None:
-    """Encode and write atomically."""
-    from synthgen.atomic import write_bytes
-
-    write_bytes(path, cv2.imencode(".png", image)[1].tobytes())

@@ -32,7 +32,8 @@ from detector.detect import Detector, load_checkpoint, resolve_device
 from detector.evaluate import compute_metrics, run_detector
 from detector.loss import ANGLE_LOSSES, detection_loss
 from detector.model import CLASS_NAMES, ModelConfig, RotatedDetector, preset_config
-from detector.plots import line_chart, write_png
+from detector.plots import line_chart
+from synthgen.pictures import write_png
 from synthgen.atomic import atomic_path, write_text
 from synthgen.errors import UserError
 from synthgen.progress import progress

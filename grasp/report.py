@@ -20,6 +20,7 @@ import numpy as np
 
 from grasp.trials import FAILURE_REASONS, Attempt, Recorder, group_succeeded
 from synthgen import atomic
+from synthgen.pictures import write_png
 
 #: What the paper reports for its real UR5 cell (the issue's reading of its figures).
 PAPER = {"single_trials": 120, "clutter_groups": 20, "clutter_succeeded": 18,
@@ -65,8 +66,7 @@ def failure_strip(recorder: Recorder, attempt: Attempt) -> np.ndarray:
 
 
 def write_failure_strip(path: Path, recorder: Recorder, attempt: Attempt) -> None:
-    ok, png = cv2.imencode(".png", failure_strip(recorder, attempt))
-    atomic.write_bytes(path, png.tobytes())
+    write_png(path, failure_strip(recorder, attempt))
 
 
 # --------------------------------------------------------------------------------------------------

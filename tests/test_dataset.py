@@ -24,7 +24,7 @@ from synthgen.dataset import writer
 from synthgen.dataset.backgrounds import demo_backgrounds
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.export import export, read_dota, read_yolo_obb
-from synthgen.dataset.sheet import COLOURS_BGR
+from synthgen.pictures import SHAPE_COLOURS_BGR
 from synthgen.dataset.validate import validate
 from synthgen.errors import UserError
 from synthgen.geometry import angle_diff_deg, angle_period, rbox_to_polygon
@@ -201,7 +201,7 @@ def test_contact_sheet_draws_both_shapes(dataset, tmp_path):
     assert result.exit_code == 0, result.output
     image = cv2.imread(str(tmp_path / "sheet.png"))
     assert image.shape == (3 * 240, 3 * 320, 3)
-    for colour in COLOURS_BGR.values():
+    for colour in SHAPE_COLOURS_BGR.values():
         assert np.all(image == colour, axis=2).sum() > 20
 
 

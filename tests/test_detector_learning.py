@@ -13,7 +13,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from detector.detect import PINK, YELLOW, detect, load, load_checkpoint
+from detector.detect import detect, load, load_checkpoint
+from synthgen.pictures import SHAPE_COLOURS_BGR
 from detector.evaluate import evaluate
 from detector.train import train
 from synthgen.cli import main
@@ -84,7 +85,8 @@ def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
     written = detect(rendered8 / "images" / "train", trained / "last.pt", tmp_path / "drawn", device="cpu")
     assert len(written) == 8
     drawn = np.concatenate([cv2.imread(str(p)).reshape(-1, 3) for p in written])
-    assert (drawn == PINK).all(axis=1).any() and (drawn == YELLOW).all(axis=1).any()
+    for colour in SHAPE_COLOURS_BGR.values():
+        assert (drawn == colour).all(axis=1).any()
 
 
 def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path):

@@ -13,12 +13,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from synthgen import atomic
 from synthgen.dataset.config import SPLITS
 from synthgen.errors import UserError
+from synthgen.pictures import SHAPE_COLOURS_BGR, write_png
 from synthgen.geometry import affine_similarity, ellipse_to_polygon, rbox_to_polygon, transform_rbox
 
-COLOURS_BGR = {"ellipse": (180, 105, 255), "rectangle": (0, 255, 255)}  # pink, yellow
 TILE_WIDTH = 320
 
 
@@ -33,7 +32,7 @@ def _draw_tile(image: np.ndarray, annotations: list[dict], title: str) -> np.nda
     for a in annotations:
         rbox = transform_rbox(a["rbox"], A)
         outline = ellipse_to_polygon(rbox, 64) if a["shape"] == "ellipse" else rbox_to_polygon(rbox)
-        colour = COLOURS_BGR[a["shape"]]
+        colour = SHAPE_COLOURS_BGR[a["shape"]]
         cv2.polylines(tile, [np.round(outline * 16).astype(np.int32)], True, colour, 1, cv2.LINE_AA, shift=4)
         centre = tuple(int(round(v)) for v in rbox[:2])
         cv2.circle(tile, centre, 2, colour, -1, cv2.LINE_AA)
@@ -74,7 +73,5 @@ def show(out: Path, n: int = 16, sheet: Path = Path("sheet.png")) -> Path:
     for k, t in enumerate(tiles):
         r, c = divmod(k, cols)
         canvas[r * th:r * th + t.shape[0], c * TILE_WIDTH:(c + 1) * TILE_WIDTH] = t
-    ok, buf = cv2.imencode(".png", canvas)
-    assert ok, "OpenCV failed to encode the contact sheet"
-    atomic.write_bytes(sheet, buf.tobytes())
+    write_png(sheet, canvas)
     return sheet

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from synthgen.atomic import write_bytes
+from synthgen.pictures import write_png
 from synthgen.errors import UserError
 from synthgen.meshes.library import DEFAULT_LIBRARY, LibraryEntry, load_library
 from synthgen.meshes.primitive import Primitive
@@ -138,6 +138,5 @@ def show(name: str, out: str | Path, library: str | Path = DEFAULT_LIBRARY) -> P
     entries = {e.name: e for e in load_library(library)}
     if name not in entries:
         raise UserError(f"no object {name!r} in {library}; it holds: {', '.join(entries) or 'nothing'}")
-    _, png = cv2.imencode(".png", cv2.cvtColor(draw_entry(entries[name]), cv2.COLOR_RGB2BGR))
-    write_bytes(out, png.tobytes())
+    write_png(out, cv2.cvtColor(draw_entry(entries[name]), cv2.COLOR_RGB2BGR))
     return out

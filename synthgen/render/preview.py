@@ -8,12 +8,10 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from synthgen.atomic import atomic_path
 from synthgen.geometry import rbox_to_polygon
+from synthgen.pictures import SHAPE_COLOURS_BGR, write_png
 from synthgen.render.sprites import Sprite
 
-#: BGR colours of the label shapes (pink ellipses, yellow rectangles, as on the dataset contact sheet).
-SHAPE_COLOURS = {"ellipse": (180, 105, 255), "rectangle": (0, 255, 255)}
 _SUBPIXEL_BITS = 4
 
 
@@ -38,7 +36,7 @@ def sprite_picture(sprite: Sprite, min_size: int = 256) -> np.ndarray:
         return np.round(((np.asarray(points) + 0.5) * scale - 0.5) * (1 << _SUBPIXEL_BITS)).astype(np.int32)
 
     for k, face in enumerate(sprite.faces):
-        colour = SHAPE_COLOURS[face.shape]
+        colour = SHAPE_COLOURS_BGR[face.shape]
         visible = np.repeat(np.repeat(face.visible, scale, axis=0), scale, axis=1)
         image[visible] = (0.6 * image[visible] + 0.4 * np.array(colour)).astype(np.uint8)
         cv2.polylines(image, [pixels(face.polygon_px)], True, colour, 2, cv2.LINE_AA, _SUBPIXEL_BITS)
@@ -65,17 +63,11 @@ def draw_sprites(sprites: Sequence[Sprite], path: str | Path, columns: int = 4, 
         r, c = divmod(k, columns)
         h, w = picture.shape[:2]
         sheet[r * cell:r * cell + h, c * cell:c * cell + w] = picture
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), sheet):
-            raise OSError(f"could not write {path}")
-    return path
+    write_png(path, sheet)
+    return Path(path)
 
 
 def draw_sprite(sprite: Sprite, path: str | Path, min_size: int = 256) -> Path:
     """Write a PNG of one sprite with its labels."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), sprite_picture(sprite, min_size)):
-            raise OSError(f"could not write {path}")
-    return path
+    write_png(path, sprite_picture(sprite, min_size))
+    return Path(path)
