@@ -67,12 +67,16 @@ def transform_rbox(rbox, A, tol=1e-6):
     """
     rbox = _as_rboxes(rbox)
     A = as_homogeneous(A)
-    if not np.allclose(A[2], [0.0, 0.0, 1.0]):
+    # Scalar checks: this runs for every label of every pasted sprite (np.allclose cost more than the map).
+    (a, b, _), (c, d, _), (g, h, k) = A.tolist()
+    if abs(g) > 1e-9 or abs(h) > 1e-9 or abs(k - 1.0) > 1e-9:
         raise ValueError("transform_rbox needs an affine map; this is a projective homography")
-    L = A[:2, :2]
-    scale = np.sqrt(abs(np.linalg.det(L)))
-    if scale == 0 or not np.allclose(L.T @ L, scale**2 * np.eye(2), rtol=0, atol=tol * scale**2):
+    scale2 = abs(a * d - b * c)
+    # L^T L = scale^2 I for a similarity: equal column norms, orthogonal columns.
+    if scale2 == 0 or max(abs(a * a + c * c - scale2), abs(b * b + d * d - scale2), abs(a * b + c * d)) > tol * scale2:
         raise ValueError("transform_rbox needs a similarity (uniform scale, rotation, flip, translation)")
+    L = A[:2, :2]
+    scale = np.sqrt(scale2)
     e_u, _ = rbox_axes(rbox)
     new_e_u = e_u @ L.T
     out = rbox.copy()
