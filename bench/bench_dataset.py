@@ -1,9 +1,13 @@
-"""Dataset benchmark: images/s of ``synthgen render`` with the sprite cache warm and with it off (the naive
-pipeline: every object of every image rendered), both 640x480 JPEG, 1-6 objects, 2 workers, in the same
-run; the cold start; and how exact labels stay once sprites are scaled and moved into an image.
+"""Dataset benchmark: images/s of ``synthgen render`` on 640x480 JPEG, 1-6 objects, 2 workers, every
+option at its default (distractors, realism, 64 views per object in the train split): a fresh dataset of
+:data:`FRESH` images from an empty sprite cache, then the same renders with the cache warm, and with it
+off (the naive pipeline: every object of every image rendered); and how exact labels stay once sprites
+are scaled and moved into an image.
 
-Rates are marginal: (n_large - n_small) / (t_large - t_small) for two runs of each pipeline, so worker
-start-up and COCO assembly (reported on their own) do not dilute them.
+Warm and naive rates are marginal: (n_large - n_small) / (t_large - t_small) for two runs of each, so
+worker start-up and COCO assembly (reported on their own) do not dilute them; the fresh rate is the
+whole command, start-up included, as a user sees it. The machine may be shared: CPU time per image
+(all processes) is the robust figure, and the load average during the run is reported beside it.
 """
 
 from __future__ import annotations
@@ -31,10 +35,9 @@ from synthgen.render.viewpoints import ViewSpec, sample_viewpoint
 from synthgen.scene import Appearance
 
 ROOT = Path(__file__).resolve().parents[1]
-VIEWPOINTS = 16  # per object: the bank the cold start renders (the per-image cost does not depend on it)
+FRESH = 1500
 WARM = (100, 1100)
 NAIVE = (4, 28)
-COLD = 400
 
 
 def _inputs(tmp: Path) -> tuple[Path, Path, str]:
@@ -106,28 +109,35 @@ def run() -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench-dataset-") as tmp:
         tmp = Path(tmp)
         meshes, backgrounds, what = _inputs(tmp)
-        config = RenderConfig(meshes=meshes, backgrounds=backgrounds, out=tmp / "out", n=1, seed=0, workers=2,
-                              viewpoints=VIEWPOINTS, cache_dir=tmp / "sprites")
-        load = os.getloadavg()[0]
-        cold, _ = _timed_render(config.replace(n=COLD, out=tmp / "cold"))
+        config = RenderConfig(meshes=meshes, backgrounds=backgrounds, out=tmp / "out", n=1, seed=7, workers=2,
+                              cache_dir=tmp / "sprites")
+        loads = [os.getloadavg()[0]]
+        fresh, fresh_cpu = _timed_render(config.replace(n=FRESH, out=tmp / "fresh"))
         sprites = len(list((tmp / "sprites").rglob("*.sprite")))
+        loads.append(os.getloadavg()[0])
         warm_rate, warm_start, warm_cpu = _rate(config, WARM, tmp / "warm")
+        loads.append(os.getloadavg()[0])
         naive_rate, _, naive_cpu = _rate(config.replace(sprite_cache=False), NAIVE, tmp / "naive")
-        load = max(load, os.getloadavg()[0])
-    setting = f"640x480 JPEG, 1-6 objects, 2 workers, {what}"
-    shared = f"load average up to {load:.1f} on {os.cpu_count()} cores during the run (other jobs share them)"
+        loads.append(os.getloadavg()[0])
+    setting = f"640x480 JPEG, 1-6 objects, defaults (distractors, realism), 2 workers, {what}"
+    shared = f"load average {min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores during the run"
+    sprite_ms = (fresh_cpu - FRESH * warm_cpu) / sprites * 1e3
     rows += [
-        Row("images/s, default pipeline, sprite cache warm", warm_rate, "img/s",
-            f"{setting}; target >= 150; marginal over {WARM[1] - WARM[0]} images; {shared}"),
+        Row(f"images/s, fresh: {FRESH} images from an empty sprite cache", FRESH / fresh, "img/s",
+            f"{setting}; target >= 60; the whole command; {shared}"),
+        Row("CPU time per image, fresh", fresh_cpu / FRESH * 1e3, "ms",
+            f"all processes; {2 * FRESH / fresh_cpu:.0f} img/s would fill 2 idle cores"),
+        Row("sprites rendered by the fresh run, CPU time each", sprite_ms, "ms",
+            f"{sprites} sprites (banks of every split and the distractors'): fresh CPU less {FRESH} warm images"),
+        Row("images/s, sprite cache warm", warm_rate, "img/s",
+            f"same settings; target >= 150; marginal over {WARM[1] - WARM[0]} images; {shared}"),
+        Row("CPU time per image, sprite cache warm", warm_cpu * 1e3, "ms",
+            f"all processes; {2 / warm_cpu:.0f} img/s would fill 2 idle cores"),
         Row("images/s, --sprite-cache off (naive: every object rendered)", naive_rate, "img/s",
             f"same settings, same run; marginal over {NAIVE[1] - NAIVE[0]} images"),
         Row("speed-up of the sprite cache", warm_rate / naive_rate, "x", "target >= 10x (wall clock)"),
-        Row("CPU time per image, sprite cache warm", warm_cpu * 1e3, "ms",
-            f"all processes; {2 / warm_cpu:.0f} img/s would fill 2 idle cores"),
         Row("CPU time per image, --sprite-cache off", naive_cpu * 1e3, "ms",
             f"ratio {naive_cpu / warm_cpu:.0f}x the warm pipeline"),
-        Row(f"cold start: {COLD} images from an empty sprite cache", cold, "s",
-            f"renders {sprites} sprites on the way ({VIEWPOINTS} views per object in the bank)"),
         Row("worker start-up + COCO assembly per run", warm_start, "s", "intercept of the warm runs"),
     ]
     for kind, dims in (("cylinder", {"radius": 0.04, "height": 0.1}), ("box", {"extents": [0.12, 0.08, 0.05]})):

@@ -14,6 +14,7 @@ motion blur), so a detector cannot key on pasting artefacts. Two things keep the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -45,7 +46,9 @@ class Label:
 @dataclass(frozen=True, eq=False)
 class SpritePixels:
     """A sprite in the form the compositor warps, computed once per sprite: premultiplied BGRA (so that
-    interpolated edges carry no dark fringe) and its faces' visible masks, both uint8."""
+    interpolated edges carry no dark fringe) and its faces' visible masks, both uint8. ``sprite`` keeps
+    the record without its pixel arrays (rgba, depth and masks live on only as these), so a cache of
+    sprites ready to paste holds each one's pixels once."""
 
     sprite: Sprite
     bgra: np.ndarray                      # (H, W, 4) uint8, colour premultiplied by alpha
@@ -59,11 +62,16 @@ class SpritePixels:
         bgra = np.concatenate([(rgba[..., 2::-1] * alpha + 127) // 255, alpha], axis=2).astype(np.uint8)
         masks = tuple(face.visible.astype(np.uint8) * 255 for face in sprite.faces)
         visible = tuple(min(1.0, float(face.visible.sum()) / max(face.area_px, 1e-9)) for face in sprite.faces)
-        return cls(sprite, bgra, masks, visible)
+        record = dataclasses.replace(sprite, rgba=_NO_PIXELS, depth=_NO_DEPTH, faces=tuple(
+            dataclasses.replace(face, visible=_NO_MASK) for face in sprite.faces))
+        return cls(record, bgra, masks, visible)
 
     def nbytes(self) -> int:
-        """Bytes held: the sprite's arrays and the warp-ready pixels and masks."""
+        """Bytes held: the warp-ready pixels and masks (and the small record)."""
         return sprite_bytes(self.sprite) + array_bytes(self.bgra, *self.face_masks)
+
+
+_NO_PIXELS, _NO_DEPTH, _NO_MASK = np.zeros((0, 0, 4), np.uint8), np.zeros((0, 0), np.float32), np.zeros((0, 0), bool)
 
 
 @dataclass(frozen=True, eq=False)

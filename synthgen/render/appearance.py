@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from synthgen.memory import MiB, BoundedCache, array_bytes
 from synthgen.scene import Appearance
 
 #: ``--appearance fixed``: the mesh as scanned.
@@ -71,14 +72,18 @@ def procedural_colours(points: np.ndarray, seed: int) -> np.ndarray:
     return np.column_stack([np.round(rgb), np.full(len(points), 255.0)]).astype(np.uint8)
 
 
+#: Subdivided copies by mesh (the mesh kept, so its id stays unique): each texture seed reuses one.
+_SUBDIVIDED: BoundedCache = BoundedCache(64 * MiB, lambda item: array_bytes(item[1], item[2]))
+
+
 def styled_mesh(mesh: trimesh.Trimesh, texture_seed: int | None, texture: str) -> trimesh.Trimesh:
     """``mesh`` as the renderer uploads it: a mesh flagged ``texture: missing`` given a ``texture_seed``
     gets procedural vertex colours on a copy subdivided finely enough (edges <= 1/24 of its size) to
     carry the pattern; any other is ``mesh`` itself (hue and gloss are applied at draw time)."""
     if texture != "missing" or texture_seed is None:
         return mesh
-    max_edge = float(np.ptp(mesh.vertices, axis=0).max()) / 24.0
-    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
+    _, vertices, faces = _SUBDIVIDED.get(id(mesh), lambda: (mesh, *trimesh.remesh.subdivide_to_size(
+        mesh.vertices, mesh.faces, max_edge=float(np.ptp(mesh.vertices, axis=0).max()) / 24.0)))
     out = trimesh.Trimesh(vertices, faces, process=False)
     out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=procedural_colours(vertices, texture_seed))
     return out

@@ -61,6 +61,7 @@ class RenderAsset:
     mesh: trimesh.Trimesh
     texture: str = "none"
     faces: tuple[dict, ...] = ()
+    closed: bool = False  # a closed, outward surface: seen from outside, no back face shows (culled)
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,9 +80,19 @@ CREASE_ANGLE = np.radians(30.0)
 def prepare_asset(name: str, mesh: trimesh.Trimesh, texture: str = "none", faces=()) -> RenderAsset:
     """A render asset whose mesh is split along creases (:func:`split_creases`), so that smooth shading
     (interpolated vertex normals) keeps a can's rim and a box's edges sharp instead of rounding them."""
+    closed = is_closed(mesh)
     if mesh.visual.kind != "face":
         mesh = split_creases(mesh, CREASE_ANGLE)
-    return RenderAsset(name, mesh, texture, tuple(faces))
+    return RenderAsset(name, mesh, texture, tuple(faces), closed)
+
+
+def is_closed(mesh: trimesh.Trimesh) -> bool:
+    """Whether ``mesh`` bounds a volume with its faces turned outward: watertight once vertices at one
+    position are merged (texture seams split them), consistently wound, positive volume. From outside
+    such a surface no back face is ever seen, so culling them changes no pixel and halves the work."""
+    merged = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    merged.merge_vertices(merge_tex=True, merge_norm=True)
+    return bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
 
 
 def split_creases(mesh: trimesh.Trimesh, angle: float) -> trimesh.Trimesh:
@@ -206,7 +217,8 @@ class Renderer:
                          pose=_light_pose(light.direction_world))
         camera_node = gl_scene.add(self._gl_camera(shaded_camera), pose=shaded_camera.T_world_cam @ T_CV_GL)
 
-        flags = pyrender.RenderFlags.SKIP_CULL_FACES
+        closed = all(assets[obj.name].closed for obj in scene.objects)
+        flags = pyrender.RenderFlags.NONE if closed else pyrender.RenderFlags.SKIP_CULL_FACES
         colour, depth_shaded = self._draw_tiled(gl_scene, camera_node, shaded_camera, flags)
         drawn = depth_shaded > 0
         if len(nodes) == 1:
@@ -329,7 +341,7 @@ class Renderer:
     def _draw(self, gl_scene: pyrender.Scene, width: int, height: int, flags, seg_node_map=None,
               colour: bool = True):
         """Draw a frame of at most ``BUFFER_PX`` square into the shared context: ``(colour, depth)``
-        (colour None unless ``colour``)."""
+        (unless ``colour``: colour None, depth 1 where something was drawn, 0 elsewhere)."""
         if self._gl is None:
             self._gl = pyrender.OffscreenRenderer(BUFFER_PX, BUFFER_PX)
             self._gl._renderer._program_cache = DirectionalPrograms()
@@ -345,8 +357,14 @@ class Renderer:
             GL.glScissor(0, 0, width, height)
             gl._renderer.viewport_width, gl._renderer.viewport_height = width, height
             gl._renderer.render(gl_scene, flags, seg_node_map)
-            depth = gl._renderer.read_depth_buf()
-            colour = gl._renderer.read_color_buf() if colour else None
+            if colour:
+                depth, colour = gl._renderer.read_depth_buf(), gl._renderer.read_color_buf()
+            else:  # coverage only: 1 where something was drawn (pyrender would linearise every depth)
+                GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
+                GL.glReadBuffer(GL.GL_FRONT)
+                raw = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT),
+                                    np.float32).reshape(height, width)[::-1]
+                depth, colour = (raw < 1.0).astype(np.float32), None
         finally:
             gl._platform.make_uncurrent()
         return colour, depth
@@ -369,23 +387,29 @@ def _coated_faces(mesh: trimesh.Trimesh, faces: tuple[dict, ...]) -> np.ndarray 
 
 
 def _triangles(primitive) -> np.ndarray:
-    """A pyrender primitive's triangles as vertex indices (non-indexed ones numbered in order)."""
+    """A pyrender primitive's triangles as vertex indices (non-indexed ones numbered in order; pyrender
+    stores indices as float32)."""
     if primitive.indices is not None:
-        return np.asarray(primitive.indices).reshape(-1, 3)
+        return np.asarray(primitive.indices).reshape(-1, 3).astype(np.int64)
     return np.arange(len(primitive.positions)).reshape(-1, 3)
 
 
 def _coat(mesh: pyrender.Mesh, coated: np.ndarray | None) -> pyrender.Mesh:
-    """``mesh`` (one primitive) as two primitives sharing its vertices: the faces not ``coated``, and the
-    coated ones with a copy of the material (the same textures) whose gloss is set apart."""
+    """``mesh`` (one primitive) as two: the faces not ``coated``, and the coated ones with a copy of the
+    material (the same textures) whose gloss is set apart. Each keeps only the vertices it uses (llvmpipe
+    shades every vertex of a draw's buffer)."""
     if coated is None or len(mesh.primitives) != 1:
         return mesh
     (p,) = mesh.primitives
     triangles = _triangles(p)
-    parts = [(~coated, p.material), (coated, copy.copy(p.material))]
-    return pyrender.Mesh([pyrender.Primitive(positions=p.positions, normals=p.normals, texcoord_0=p.texcoord_0,
-                                             color_0=p.color_0, indices=triangles[sel], material=material,
-                                             mode=p.mode) for sel, material in parts])
+    parts = []
+    for selected, material in ((~coated, p.material), (coated, copy.copy(p.material))):
+        used, indices = np.unique(triangles[selected], return_inverse=True)
+        pick = (lambda a: None if a is None else np.asarray(a)[used])  # noqa: E731
+        parts.append(pyrender.Primitive(positions=pick(p.positions), normals=pick(p.normals),
+                                        texcoord_0=pick(p.texcoord_0), color_0=pick(p.color_0),
+                                        indices=indices.reshape(-1, 3), material=material, mode=p.mode))
+    return pyrender.Mesh(parts)
 
 
 def _upward_rectangle(faces: tuple[dict, ...], T_world_obj: np.ndarray) -> dict | None:
@@ -400,15 +424,14 @@ def _upward_rectangle(faces: tuple[dict, ...], T_world_obj: np.ndarray) -> dict 
 def _dented(mesh: pyrender.Mesh, face: dict, depth_m: float, appearance: Appearance) -> pyrender.Mesh:
     """A copy of ``mesh`` with ``face`` dented (:func:`~synthgen.render.dents.dent_face`), normals
     recomputed, materials (and so textures) shared."""
-    positions = dent_face(mesh.primitives[0].positions, face, depth_m, appearance.sag_m,
-                          appearance.squeeze).astype(np.float32)
-    normals = None
-    if mesh.primitives[0].normals is not None:
-        triangles = np.concatenate([_triangles(p) for p in mesh.primitives])
-        normals = trimesh.Trimesh(positions, triangles, process=False).vertex_normals.astype(np.float32)
-    return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, texcoord_0=p.texcoord_0,
-                                             color_0=p.color_0, indices=p.indices, material=p.material,
-                                             mode=p.mode) for p in mesh.primitives])
+    primitives = []
+    for p in mesh.primitives:
+        positions = dent_face(p.positions, face, depth_m, appearance.sag_m, appearance.squeeze).astype(np.float32)
+        normals = None if p.normals is None else trimesh.Trimesh(
+            positions, _triangles(p), process=False).vertex_normals.astype(np.float32)
+        primitives.append(pyrender.Primitive(positions=positions, normals=normals, texcoord_0=p.texcoord_0,
+                                             color_0=p.color_0, indices=p.indices, material=p.material, mode=p.mode))
+    return pyrender.Mesh(primitives)
 
 
 def _fill_edges(colour: np.ndarray, drawn: np.ndarray) -> np.ndarray:
