@@ -89,7 +89,8 @@ def prepare_asset(name: str, mesh: trimesh.Trimesh, texture: str = "none", faces
 def is_closed(mesh: trimesh.Trimesh) -> bool:
     """Whether ``mesh`` bounds a volume with its faces turned outward: watertight once vertices at one
     position are merged (texture seams split them), consistently wound, positive volume. From outside
-    such a surface no back face is ever seen, so culling them changes no pixel and halves the work."""
+    such a surface no back face is ever seen, so culling them halves the work and changes a pixel only
+    where a silhouette grazes (one or two of a sprite's, measured on the demo library)."""
     merged = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     merged.merge_vertices(merge_tex=True, merge_norm=True)
     return bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)

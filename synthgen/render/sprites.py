@@ -37,8 +37,9 @@ __all__ = ["FaceLabel", "Sprite", "SpriteCache", "load_sprite", "render_sprite",
            "resting_pose", "sample_stable_pose", "save_sprite", "sprite_renderer"]
 
 #: Bump when a change to rendering or labelling alters sprite contents: old cache entries then miss.
-SPRITE_FORMAT = 5  # 2: the fixed-size OSMesa buffer; 3: creases split by split_creases (patches, not facets);
-# 4: hue turned on the rendered pixels, shading at pixel centres (sprite_renderer); 5: coated faces, dents
+SPRITE_FORMAT = 6  # 2: the fixed-size OSMesa buffer; 3: creases split by split_creases (patches, not facets);
+# 4: hue turned on the rendered pixels, shading at pixel centres (sprite_renderer); 5: coated faces, dents;
+# 6: back faces of closed meshes culled
 CANVAS_MARGIN_PX = 2
 
 
