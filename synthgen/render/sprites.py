@@ -37,9 +37,8 @@ __all__ = ["FaceLabel", "Sprite", "SpriteCache", "load_sprite", "render_sprite",
            "resting_pose", "sample_stable_pose", "save_sprite", "sprite_renderer"]
 
 #: Bump when a change to rendering or labelling alters sprite contents: old cache entries then miss.
-SPRITE_FORMAT = 6  # 2: the fixed-size OSMesa buffer; 3: creases split by split_creases (patches, not facets);
-# 4: hue turned on the rendered pixels, shading at pixel centres (sprite_renderer); 5: coated faces, dents;
-# 6: back faces of closed meshes culled
+SPRITE_FORMAT = 5  # 2: the fixed-size OSMesa buffer; 3: creases split by split_creases (patches, not facets);
+# 4: hue turned on the rendered pixels, shading at pixel centres (sprite_renderer); 5: coated faces, dents
 CANVAS_MARGIN_PX = 2
 
 
@@ -287,7 +286,7 @@ class SpriteCache:
                   "viewpoint": viewpoint.to_json(), "lighting": lighting.to_json(),
                   "appearance": appearance.to_json(), "stable_pose": stable_pose,
                   "camera": {"K": self.camera.K.tolist(), "width": self.camera.width, "height": self.camera.height},
-                  "supersample": self.supersample, "shading": "pixel centres"}
+                  "supersample": self.supersample, "shading": "pixel centres", "culling": "closed meshes"}
         return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
     def path(self, object_name: str, key: str) -> Path:
