@@ -61,7 +61,7 @@ class RenderAsset:
     mesh: trimesh.Trimesh
     texture: str = "none"
     faces: tuple[dict, ...] = ()
-    closed: bool = False  # a closed, outward surface: seen from outside, no back face shows (culled)
+    closed: bool = False  # a closed, outward surface: seen from outside, no back face shows
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,11 +191,12 @@ class Renderer:
     """
 
     def __init__(self, supersample: int = 3, mesh_budget_bytes: int = GL_MESH_BUDGET_BYTES,
-                 supersample_shading: bool = True):
+                 supersample_shading: bool = True, cull_closed: bool = False):
         if supersample < 1 or supersample % 2 == 0:
             raise ValueError(f"supersample must be an odd positive integer, got {supersample}")
         self.supersample = supersample
         self.supersample_shading = supersample_shading
+        self.cull_closed = cull_closed  # cull back faces when every object is closed (the sprites' renderer)
         self._gl: pyrender.OffscreenRenderer | None = None
         # Values: (the asset's trimesh, its GL mesh, bytes, its materials' scanned roughness and metallic);
         # holding the trimesh keeps id(asset.mesh) unique.
@@ -218,8 +219,8 @@ class Renderer:
                          pose=_light_pose(light.direction_world))
         camera_node = gl_scene.add(self._gl_camera(shaded_camera), pose=shaded_camera.T_world_cam @ T_CV_GL)
 
-        closed = all(assets[obj.name].closed for obj in scene.objects)
-        flags = pyrender.RenderFlags.NONE if closed else pyrender.RenderFlags.SKIP_CULL_FACES
+        cull = self.cull_closed and all(assets[obj.name].closed for obj in scene.objects)
+        flags = pyrender.RenderFlags.NONE if cull else pyrender.RenderFlags.SKIP_CULL_FACES
         colour, depth_shaded = self._draw_tiled(gl_scene, camera_node, shaded_camera, flags)
         drawn = depth_shaded > 0
         if len(nodes) == 1:
@@ -453,12 +454,12 @@ def _fill_edges(colour: np.ndarray, drawn: np.ndarray) -> np.ndarray:
     return out
 
 
-_SHARED: dict[tuple[int, bool], Renderer] = {}
+_SHARED: dict[tuple[int, bool, bool], Renderer] = {}
 
 
-def shared_renderer(supersample: int = 3, supersample_shading: bool = True) -> Renderer:
-    """This process's renderer (one GL context per process, supersampling factor and shading)."""
-    key = (supersample, supersample_shading)
+def shared_renderer(supersample: int = 3, supersample_shading: bool = True, cull_closed: bool = False) -> Renderer:
+    """This process's renderer (one GL context per process and set of settings)."""
+    key = (supersample, supersample_shading, cull_closed)
     if key not in _SHARED:
-        _SHARED[key] = Renderer(supersample, supersample_shading=supersample_shading)
+        _SHARED[key] = Renderer(supersample, supersample_shading=supersample_shading, cull_closed=cull_closed)
     return _SHARED[key]

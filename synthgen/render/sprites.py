@@ -91,9 +91,10 @@ def _shift_label(label: FaceLabel, dx: int, dy: int, height: int, width: int) ->
 
 
 def sprite_renderer(supersample: int = 3) -> Renderer:
-    """The renderer of dataset sprites: coverage supersampled, each pixel shaded once at its centre
-    (:class:`~synthgen.render.renderer.Renderer`: a third of the time of supersampled shading)."""
-    return shared_renderer(supersample, supersample_shading=False)
+    """The renderer of dataset sprites: coverage supersampled, each pixel shaded once at its centre, back
+    faces of closed meshes culled (:class:`~synthgen.render.renderer.Renderer`; a sprite's camera is a
+    pinhole outside the object). A third of the time of supersampled shading."""
+    return shared_renderer(supersample, supersample_shading=False, cull_closed=True)
 
 
 def render_sprite(asset: RenderAsset, primitive: Primitive, camera: Camera, viewpoint: Viewpoint,
