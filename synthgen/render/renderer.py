@@ -247,7 +247,7 @@ class Renderer:
         else:
             fine_camera = scene.camera.supersampled(s)
             _, depth_fine = (None, depth_shaded) if s == 1 else self._draw_tiled(
-                gl_scene, camera_node, fine_camera, flags | pyrender.RenderFlags.DEPTH_ONLY, colour=False)
+                gl_scene, camera_node, fine_camera, flags | pyrender.RenderFlags.DEPTH_ONLY, colour=False, coverage=True)
             coarse = np.empty((*depth_shaded.shape, 4), np.float32)
             coarse[..., :3] = _fill_edges(colour, drawn)
             coarse[..., 3] = _box_filter((depth_fine > 0).astype(np.float32), s)
@@ -297,9 +297,9 @@ class Renderer:
         return mesh
 
     def _draw_tiled(self, gl_scene: pyrender.Scene, camera_node, camera: Camera, flags, seg_node_map=None,
-                    colour: bool = True):
+                    colour: bool = True, coverage: bool = False):
         """Draw ``camera``'s frame in tiles of at most ``BUFFER_PX``: ``(colour (H, W, 3), depth (H, W))``
-        (colour left black unless ``colour``)."""
+        (colour left black unless ``colour``; depth as :meth:`_draw` reads it)."""
         read_colour = colour
         colour = np.zeros((camera.height, camera.width, 3), np.uint8)
         depth = np.zeros((camera.height, camera.width), np.float32)
@@ -309,7 +309,7 @@ class Renderer:
                 camera_node.camera = self._gl_camera(tile)
                 rows, cols = slice(y0, y0 + tile.height), slice(x0, x0 + tile.width)
                 tile_colour, depth[rows, cols] = self._draw(gl_scene, tile.width, tile.height, flags, seg_node_map,
-                                                            read_colour)
+                                                            read_colour, coverage)
                 if read_colour:
                     colour[rows, cols] = tile_colour
         return colour, depth
@@ -341,9 +341,10 @@ class Renderer:
         self._uploaded.update((id(m), m) for m in gl_scene.meshes)
 
     def _draw(self, gl_scene: pyrender.Scene, width: int, height: int, flags, seg_node_map=None,
-              colour: bool = True):
-        """Draw a frame of at most ``BUFFER_PX`` square into the shared context: ``(colour, depth)``
-        (unless ``colour``: colour None, depth 1 where something was drawn, 0 elsewhere)."""
+              colour: bool = True, coverage: bool = False):
+        """Draw a frame of at most ``BUFFER_PX`` square into the shared context: ``(colour, depth)``,
+        colour None unless ``colour``; with ``coverage`` depth is only 1 where something was drawn, 0
+        elsewhere (pyrender would linearise every depth)."""
         if self._gl is None:
             self._gl = pyrender.OffscreenRenderer(BUFFER_PX, BUFFER_PX)
             self._gl._renderer._program_cache = DirectionalPrograms()
@@ -359,14 +360,15 @@ class Renderer:
             GL.glScissor(0, 0, width, height)
             gl._renderer.viewport_width, gl._renderer.viewport_height = width, height
             gl._renderer.render(gl_scene, flags, seg_node_map)
-            if colour:
-                depth, colour = gl._renderer.read_depth_buf(), gl._renderer.read_color_buf()
-            else:  # coverage only: 1 where something was drawn (pyrender would linearise every depth)
+            if coverage:
                 GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
                 GL.glReadBuffer(GL.GL_FRONT)
                 raw = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT),
                                     np.float32).reshape(height, width)[::-1]
-                depth, colour = (raw < 1.0).astype(np.float32), None
+                depth = (raw < 1.0).astype(np.float32)
+            else:
+                depth = gl._renderer.read_depth_buf()
+            colour = gl._renderer.read_color_buf() if colour else None
         finally:
             gl._platform.make_uncurrent()
         return colour, depth
