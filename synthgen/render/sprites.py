@@ -92,9 +92,10 @@ def _shift_label(label: FaceLabel, dx: int, dy: int, height: int, width: int) ->
 
 
 def sprite_renderer(supersample: int = 3) -> Renderer:
-    """The renderer of dataset sprites: coverage supersampled, each pixel shaded once at its centre
-    (:class:`~synthgen.render.renderer.Renderer`: a third of the time of supersampled shading)."""
-    return shared_renderer(supersample, supersample_shading=False)
+    """The renderer of dataset sprites: coverage supersampled, each pixel shaded once at its centre, back
+    faces of closed meshes culled (:class:`~synthgen.render.renderer.Renderer`; a sprite's camera is a
+    pinhole outside the object). A third of the time of supersampled shading."""
+    return shared_renderer(supersample, supersample_shading=False, cull_closed=True)
 
 
 def render_sprite(asset: RenderAsset, primitive: Primitive, camera: Camera, viewpoint: Viewpoint,
@@ -278,7 +279,7 @@ class SpriteCache:
                   "viewpoint": viewpoint.to_json(), "lighting": lighting.to_json(),
                   "appearance": appearance.to_json(), "stable_pose": stable_pose,
                   "camera": {"K": self.camera.K.tolist(), "width": self.camera.width, "height": self.camera.height},
-                  "supersample": self.supersample, "shading": "pixel centres"}
+                  "supersample": self.supersample, "shading": "pixel centres", "culling": "closed meshes"}
         return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
     def path(self, object_name: str, key: str) -> Path:
