@@ -64,13 +64,17 @@ bench-peer: setup $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/demo --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
-## (trained first when runs/train/best.pt is missing), without and with ZED-like depth noise, and with
-## ground-truth perception for comparison. Writes runs/grasp/report.md and trials.csv; re-running resumes.
+## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never
+## evaluated), then evaluated on seed 0 without and with ZED-like depth noise, without the depth refit of box
+## tops (what the detector alone gives), and with ground-truth perception for comparison.
+## Writes runs/grasp/report.md and trials.csv; re-running resumes.
 grasp-eval: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	@test -f runs/train/best.pt || $(MAKE) train
+	$(BIN)/synthgen grasp tune --weights runs/train/best.pt
 	$(BIN)/synthgen grasp eval --perception detector --depth-noise none
 	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed --no-refit
 	$(BIN)/synthgen grasp eval --perception oracle --depth-noise zed
 
 clean:

@@ -21,7 +21,7 @@ from synthgen.errors import UserError
 def _objects() -> tuple[list[cl.SimObject], str]:
     if Path("meshes").is_dir():
         try:
-            objs = [o for o in cl.library_objects(Path("meshes")) if graspable(o, cl.Gripper().stroke)]
+            objs = [o for o in cl.library_objects(Path("meshes")) if graspable(o.primitive, cl.Gripper().stroke)]
         except UserError:  # an unreadable library: fall back to primitives
             objs = []
         if len({o.kind for o in objs}) == 2:

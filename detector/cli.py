@@ -74,8 +74,20 @@ def eval_(weights, data, split, out, device):
 @click.option("--out", type=click.Path(path_type=Path), default=Path("runs/detect"), show_default=True)
 @click.option("--conf", type=float, default=0.25, show_default=True)
 @click.option("--device", default="auto", show_default=True)
-def detect(source, weights, out, conf, device):
-    """Draw detections on an image or a folder of images (pink ellipses, yellow rectangles)."""
+@click.option("--max-frames", type=int, default=None, help="Video or camera: stop after this many frames.")
+def detect(source, weights, out, conf, device, max_frames):
+    """Draw detections on an image, a folder of images, a video file or a camera (SOURCE = its index, e.g. 0).
+
+    A video or camera is tracked (an id per object, its rbox the median of its last 10 detections) and
+    written as OUT/NAME.mp4 with the drawings and OUT/NAME.json with the detections per frame.
+    """
+    from detector.video import detect_video, is_video_source
+
+    if is_video_source(source):
+        r = detect_video(source, weights, out, conf, device, max_frames)
+        dropped = f", {r.dropped} camera frames dropped" if r.dropped else ""
+        click.echo(f"{r.frames} frames at {r.fps:.1f} FPS, {r.tracks} tracks{dropped}: {r.mp4}, {r.json}")
+        return
     from detector.detect import detect as detect_fn
 
     written = detect_fn(source, weights, out, conf, device)

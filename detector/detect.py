@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import torch
 
-from detector.data import prepare
+from detector.data import PAD_VALUE, prepare
 from detector.model import ModelConfig, RotatedDetector, decode
 from synthgen import atomic
 from synthgen.errors import UserError, output_folder, warn
-from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
+from synthgen.geometry import affine_similarity, normalize_rbox, rotated_nms, transform_rbox
 from synthgen.pictures import IMAGE_SUFFIXES, SHAPE_COLOURS_BGR, PictureError, image_files, read_picture, write_png
 
 GREEN = (0, 255, 0)  # BGR, the score text
@@ -73,20 +73,43 @@ def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: flo
     return out
 
 
+def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The image scaled as the square letterbox scales it (longer side to ``size``), on the smallest
+    canvas of multiples of 32 that holds it; and the similarity (2x3) from image to canvas px.
+
+    Why: a 640x480 frame fills only 416x312 of the 416x416 square; the network is fully convolutional,
+    so the rectangular 416x320 canvas sees the objects at the trained scale and costs 23 % less.
+    """
+    h, w = image.shape[:2]
+    scale = size / max(w, h)
+    cw, ch = (int(np.ceil(scale * n / 32) * 32) for n in (w, h))
+    A = affine_similarity(scale, 0.0, np.array([cw - 1, ch - 1]) / 2 - scale * np.array([w - 1, h - 1]) / 2)
+    canvas = cv2.warpAffine(image, A, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=(PAD_VALUE,) * 3)
+    return canvas, A
+
+
 class Detector:
-    """A trained network with its anchors, class names and input size; ``detect(image_bgr)``."""
+    """A trained network with its anchors, class names and input size; ``detect(image_bgr)``.
+
+    ``rect``: letterbox onto the smallest rectangular canvas (:func:`rect_letterbox`) instead of the
+    trained square -- the same scale, less padding; video uses it for speed.
+    """
 
     def __init__(self, model: RotatedDetector, class_names, device: torch.device, conf: float = 0.25,
-                 iou: float = 0.45):
+                 iou: float = 0.45, rect: bool = False):
         self.model = model.to(device).eval()
-        self.class_names, self.device, self.conf, self.iou = tuple(class_names), device, conf, iou
+        self.class_names, self.device, self.conf, self.iou, self.rect = tuple(class_names), device, conf, iou, rect
         self.size = model.config.img
         self.name = model.config.preset
 
     @torch.inference_mode()
     def detect(self, image: np.ndarray, conf: float | None = None, iou: float | None = None) -> list[Detection]:
         """Detections in one BGR uint8 image (H, W, 3), best first."""
-        canvas, _, A = prepare(image, np.zeros((0, 6)), self.size)
+        if self.rect:
+            canvas, A = rect_letterbox(image, self.size)
+        else:
+            canvas, _, A = prepare(image, np.zeros((0, 6)), self.size)
         x = torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1)))[None].to(self.device).float() / 255
         raw = self.model(x)
         (rboxes, scores, classes), = postprocess(raw, self.model.anchors, self.class_names,
@@ -113,11 +136,13 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     return ckpt
 
 
-def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: float = 0.45, onnx: bool = True):
+def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: float = 0.45, onnx: bool = True,
+         rect: bool = False):
     """A ready detector: a checkpoint path, ``"classical"`` for the OpenCV baseline, or
     ``"ultralytics:PATH"`` for a YOLO-OBB peer (:mod:`detector.ultralytics_peer`). On the CPU a
     checkpoint's up-to-date ONNX export runs instead of torch, being faster (:mod:`detector.onnx_model`),
-    unless ``onnx`` is False."""
+    unless ``onnx`` is False or ``rect`` is set (the export takes only the trained square canvas).
+    ``rect``: see :class:`Detector`; the baseline works on the image itself."""
     if str(weights) == "classical":
         from detector.classical import ClassicalDetector
 
@@ -132,15 +157,15 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
     anchors = torch.as_tensor(ckpt["anchors"])
-    if onnx and dev.type == "cpu":
+    if onnx and not rect and dev.type == "cpu":
         from detector.onnx_model import onnx_network
 
         network = onnx_network(Path(weights), config, anchors)
         if network is not None:
-            return Detector(network, ckpt["class_names"], dev, conf, iou)
+            return Detector(network, ckpt["class_names"], dev, conf, iou, rect)
     model = RotatedDetector(config, anchors)
     model.load_state_dict(ckpt["model"])
-    return Detector(model, ckpt["class_names"], dev, conf, iou)
+    return Detector(model, ckpt["class_names"], dev, conf, iou, rect)
 
 
 def draw(image: np.ndarray, detections: list[Detection], thickness: int = 2) -> np.ndarray:
@@ -168,7 +193,8 @@ def image_paths(source: str | Path) -> list[Path]:
             raise UserError(f"{source} holds no images ({', '.join(IMAGE_SUFFIXES)}): pass an image or a folder of them")
         return paths
     if not source.is_file():
-        raise UserError(f"{source}: no such image or folder")
+        raise UserError(f"{source}: no such image or folder; pass an image, a folder of images, a video file or "
+                        "a camera index")
     return [source]
 
 

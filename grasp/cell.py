@@ -33,6 +33,8 @@ OBJECT_FRICTION = 0.8
 TABLE_FRICTION = 0.6
 TABLE_SIZE = (2.0, 1.6, 0.04)
 TABLE_CENTRE_XY = (0.5, 0.0)
+MAT_SIZE = (0.9, 1.2)     # m (x, y): the textured table top around the work area (see Cell.set_table_texture)
+MAT_THICKNESS = 0.001     # m: visual only; objects stand on the table 1 mm below its top
 #: The arm's rest and handover posture (the human's hand): TCP at (0.30, -0.45, 0.35) pointing down,
 #: beside the work area and out of the camera's view of it.
 HOME_Q = np.array([1.956, -1.457, 1.288, -1.402, -1.571, 1.956])
@@ -95,9 +97,13 @@ def _textured(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh
 
 
-def prepare_object(name: str, primitive: Primitive, mesh: trimesh.Trimesh, density: float = DENSITY,
-                   root: Path | None = None) -> SimObject:
-    """Write (once, cached by content) the render and collision meshes of an object; return its record."""
+def prepare_object(name: str, primitive: Primitive | None, mesh: trimesh.Trimesh, density: float = DENSITY,
+                   root: Path | None = None, decompose: bool = True) -> SimObject:
+    """Write (once, cached by content) the render and collision meshes of an object; return its record.
+
+    ``primitive`` None: a distractor, whose mass comes from its convex hull's volume. ``decompose=False``
+    keeps the convex hull even for a concave mesh.
+    """
     root = cache_dir() if root is None else Path(root)
     digest = hashlib.sha1(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes()
                           + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()).hexdigest()[:12]
@@ -106,7 +112,7 @@ def prepare_object(name: str, primitive: Primitive, mesh: trimesh.Trimesh, densi
         with atomic.atomic_dir(folder) as tmp:
             _textured(mesh).export(tmp / "visual.obj")
             hull = mesh.convex_hull
-            if is_concave(mesh, hull):
+            if decompose and is_concave(mesh, hull):
                 trimesh.Trimesh(mesh.vertices, mesh.faces).export(tmp / "source.obj")
                 client = connect()
                 with c_output_silenced():  # V-HACD prints its progress from C
@@ -117,8 +123,8 @@ def prepare_object(name: str, primitive: Primitive, mesh: trimesh.Trimesh, densi
                 simplified_hull(hull).export(tmp / "collision.obj")
     text = (folder / "collision.obj").read_text()
     pieces = max(1, sum(1 for line in text.splitlines() if line.startswith("o ")))
-    return SimObject(name, primitive, folder / "visual.obj", folder / "collision.obj", pieces,
-                     mass=density * primitive_volume(primitive))
+    volume = primitive_volume(primitive) if primitive is not None else float(mesh.convex_hull.volume)
+    return SimObject(name, primitive, folder / "visual.obj", folder / "collision.obj", pieces, mass=density * volume)
 
 
 def primitive_object(name: str, kind: str, size: tuple[float, ...], rgb=(180, 60, 50),
@@ -175,14 +181,6 @@ def face_extent(face: dict) -> tuple[float, float]:
     return max(a, b), min(a, b)
 
 
-def footprint_radius(primitive: Primitive, T_rest_mesh: np.ndarray) -> float:
-    """Radius of the smallest vertical cylinder about the rest frame's z axis holding the object."""
-    sx, sy, sz = primitive.size_m
-    corners = np.array([[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0.0, sz)])
-    rest = (T_rest_mesh[:3, :3] @ corners.T).T + T_rest_mesh[:3, 3]
-    return float(np.max(np.hypot(rest[:, 0], rest[:, 1])))
-
-
 # --------------------------------------------------------------------------------------------------
 # The world
 
@@ -210,6 +208,8 @@ class Cell:
         self.client = connect()
         self.placed: dict[int, Placed] = {}
         self.steps = 0  # simulation steps taken since the cell was made
+        self.redrawn_piles = 0  # settled clutter layouts the last populate drew again (grasp.clutter)
+        self.events: list = []  # (step, order, callable) run by step() when due
         self.reset()
 
     # -- building
@@ -224,9 +224,9 @@ class Cell:
         centre = [TABLE_CENTRE_XY[0], TABLE_CENTRE_XY[1], -half[2]]
         self.table = c.createMultiBody(
             0, c.createCollisionShape(c.GEOM_BOX, halfExtents=half.tolist()),
-            c.createVisualShape(c.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[1, 1, 1, 1]
-                                if self.table_texture_bgr is not None else [0.62, 0.50, 0.38, 1]), centre)
+            c.createVisualShape(c.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.62, 0.50, 0.38, 1]), centre)
         c.changeDynamics(self.table, -1, lateralFriction=TABLE_FRICTION)
+        self.mat = None
         if self.table_texture_bgr is not None:
             self.set_table_texture(self.table_texture_bgr)
         self.robot = c.loadURDF(str(self._urdf_file()), useFixedBase=True,
@@ -248,6 +248,8 @@ class Cell:
         for link in (-1, self.link["link1"]):
             c.setCollisionFilterPair(self.robot, self.table, link, -1, 0)
         self.placed = {}
+        self.distractors: dict[int, object] = {}
+        self.events = []
         self.set_arm(HOME_Q)
         self.set_gripper(self.gripper.stroke)
 
@@ -259,14 +261,22 @@ class Cell:
         return path
 
     def set_table_texture(self, texture_bgr: np.ndarray) -> None:
-        """Cover the table top with an image (BGR uint8)."""
+        """Cover the work area with an image (BGR uint8): a visual-only mat of ``MAT_SIZE`` on the table top.
+
+        Why a mat and not the whole 2 x 1.6 m top: the camera sees about 1 x 0.6 m, so a photo spread
+        over the table would be seen at a quarter of its resolution; on the mat it is about the camera's.
+        """
         digest = hashlib.sha1(np.ascontiguousarray(texture_bgr).tobytes()).hexdigest()[:12]
         path = cache_dir() / "textures" / f"table-{digest}.png"
         if not path.is_file():
             ok, png = cv2.imencode(".png", texture_bgr)
             atomic.write_bytes(path, png.tobytes())
-        self.client.changeVisualShape(self.table, -1, textureUniqueId=self.client.loadTexture(str(path)),
-                                      rgbaColor=[1, 1, 1, 1])
+        c = self.client
+        if self.mat is None:
+            half = [MAT_SIZE[0] / 2, MAT_SIZE[1] / 2, MAT_THICKNESS / 2]
+            self.mat = c.createMultiBody(0, -1, c.createVisualShape(c.GEOM_BOX, halfExtents=half),
+                                         [TABLE_CENTRE_XY[0], TABLE_CENTRE_XY[1], MAT_THICKNESS / 2])
+        c.changeVisualShape(self.mat, -1, textureUniqueId=c.loadTexture(str(path)), rgbaColor=[1, 1, 1, 1])
 
     def add_object(self, obj: SimObject, T_world_obj: np.ndarray, glossy: bool = False) -> int:
         """Put ``obj`` at ``T_world_obj`` (its mesh frame in the world); return its body id."""
@@ -280,6 +290,24 @@ class Cell:
                          rollingFriction=0.0002, restitution=0.0)
         self.placed[uid] = Placed(uid, obj, glossy)
         return uid
+
+    def add_distractor(self, distractor, T_world_obj: np.ndarray, rgba) -> int:
+        """Put a distractor (:class:`grasp.scenery.Distractor`) at ``T_world_obj`` in colour ``rgba``; its body id."""
+        c = self.client
+        col = c.createCollisionShape(c.GEOM_MESH, fileName=str(distractor.collision_file))
+        vis = c.createVisualShape(c.GEOM_MESH, fileName=str(distractor.visual_file), rgbaColor=list(rgba))
+        uid = c.createMultiBody(distractor.mass, col, vis, T_world_obj[:3, 3].tolist(), quat_xyzw(T_world_obj[:3, :3]),
+                                baseInertialFramePosition=list(distractor.centroid))
+        # a ball on a table-cloth rolls a few centimetres, not across the table
+        c.changeDynamics(uid, -1, lateralFriction=OBJECT_FRICTION, spinningFriction=0.005, rollingFriction=0.01)
+        self.distractors[uid] = distractor
+        return uid
+
+    def clear_objects(self) -> None:
+        """Take every object and distractor off the table (the arm and the table stay)."""
+        for uid in list(self.placed) + list(self.distractors):
+            self.client.removeBody(uid)
+        self.placed, self.distractors = {}, {}
 
     def remove_object(self, uid: int) -> None:
         self.client.removeBody(uid)
@@ -343,9 +371,23 @@ class Cell:
                                               force=self.gripper.grip_force, maxVelocity=self.gripper.finger_speed)
 
     def step(self, n: int = 1) -> None:
+        """Advance the simulation ``n`` steps, running the events that fall due on the way (:meth:`at`)."""
         for _ in range(n):
             self.client.stepSimulation()
-        self.steps += n
+            self.steps += 1
+            while self.events and self.events[0][0] <= self.steps:
+                self.events.pop(0)[2](self)
+
+    def at(self, time_s: float, event) -> None:
+        """Run ``event(cell)`` once the simulation clock (``steps * time_step``) reaches ``time_s``, whatever
+        the robot is doing then -- a person putting an object down beside it."""
+        step = int(round(time_s / self.time_step))
+        self.events.append((step, len(self.events), event))
+        self.events.sort(key=lambda e: e[:2])
+
+    @property
+    def sim_time(self) -> float:
+        return self.steps * self.time_step
 
     def settle(self, seconds: float = 0.3) -> None:
         self.step(int(round(seconds / self.time_step)))

@@ -11,11 +11,13 @@
    For a rectangle the detector's outline is then replaced by the face refit from depth
    (:func:`refit_top_face`): a rotated box's rbox can be off by 15-20 degrees and clip part of a large
    face, while the registered depth shows the whole flat top. Both perception modes take this step.
-3. Grasp depth from the primitive's height (the top plane above the table): the fingertips go down
-   half the height, at most the finger length less a margin, never closer than 1 cm to the table.
+3. What lies around the face comes from the depth itself (:class:`HeightMap`): every point the camera
+   sees, less the face's own object. That covers neighbours that touch it, boxes it stands on, boxes
+   leaning on it, distractors and anything the detector missed.
 4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face); cylinders
-   try twelve yaws. Each candidate is scored by the free space around its finger pads (the other
-   faces seen are obstacles when taller than the fingertips) and by how far the arm has to turn from
+   try twelve yaws. For each, the fingertips go half the way down from the top to what lies under the
+   finger pads (:func:`grasp_room`: the table, or the lower box of a stack), and the candidate is
+   scored by the free space around its pads, palm and wrist, then by how far the arm has to turn from
    its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are dropped.
 """
 
@@ -39,14 +41,17 @@ MIN_TIP_HEIGHT = 0.010    # m above the table
 OPENING_MARGIN = 0.020    # m of free travel per finger beyond the object's width
 PRE_GRASP_HEIGHT = 0.08   # m above the tallest nearby top
 LIFT_HEIGHT = 0.15        # m
-CLEARANCE_STEPS = (0.0, 0.005, 0.01, 0.02, 0.03)  # m: the margins tested around the finger pads
-ENOUGH_CLEARANCE = 0.02   # beyond this, more free space does not make a grasp better
+ENOUGH_CLEARANCE = 0.02   # m: beyond this, more free space around the fingers does not make a grasp better
+MIN_CLEARANCE = 0.005     # m: less, and a finger may graze what the camera sees only from one side
+MIN_GRIP = 0.015          # m of the object's height the pads must hold
+OWN_MARGIN = 0.006        # m: depth points this close outside a face's outline are its own object's walls
 CYLINDER_YAWS = 12
 WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
 PLANE_TOLERANCE = 0.006   # m: a pixel is on the top plane when its deprojected height is this close to it
 MIN_PLANE_PIXELS = 40     # fewer top-plane pixels than this: keep the detector's outline
 MAX_REFIT_GROWTH = 4.0    # a refit face larger than this times the detected one leaked: keep the detection
 MIN_TOP_HEIGHT = 0.01     # m: a "face" this close to the table is the table, not an object
+MAX_TOP_TILT_DEG = 30.0   # a fitted top plane tilted further is noise: keep the level one
 
 
 @dataclass(frozen=True)
@@ -109,14 +114,26 @@ def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
     return None
 
 
+def top_plane_normal(pts_world: np.ndarray, centre: np.ndarray, top_z: float) -> np.ndarray:
+    """The unit normal (up) of the plane fitted to the points near the face's centre (those of ``centre``
+    within ``PLANE_TOLERANCE`` of ``top_z``); straight up when too few. A leaning box's top is tilted."""
+    near = pts_world[centre & (np.abs(pts_world[:, 2] - top_z) < 3 * PLANE_TOLERANCE)]
+    if len(near) < 10:
+        return np.array([0.0, 0.0, 1.0])
+    _, _, vt = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)
+    n = vt[2] if vt[2, 2] > 0 else -vt[2]
+    return n if n[2] > np.cos(np.radians(MAX_TOP_TILT_DEG)) else np.array([0.0, 0.0, 1.0])
+
+
 def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], top_z: float,
                    detected_xy: np.ndarray) -> np.ndarray | None:
     """The top face's outline (4, 2) in world xy refit from depth, or None when depth cannot tell.
 
-    What: the per-pixel median depth of the frames is deprojected; the pixels whose height is within
-    ``PLANE_TOLERANCE`` of the top plane and connected to the face's centre pixel are the top face;
-    their rays cut the top plane, and the minimum-area rectangle of those points (grown by one pixel's
-    footprint, as pixel centres stop half a pixel short of each edge) is the face.
+    What: the per-pixel median depth of the frames is deprojected; a plane is fitted to the points about
+    the face's centre (:func:`top_plane_normal`: level for a box on the table, tilted for one leaning on
+    a neighbour); the pixels within ``PLANE_TOLERANCE`` of it and connected to the centre pixel are the
+    top face; their rays cut that plane, and the minimum-area rectangle of those points seen from above
+    (grown by one pixel's footprint, as pixel centres stop half a pixel short of each edge) is the face.
     Why: the detector's rectangle angle is off by 13-21 degrees on average and its box may cover only
     part of a large face; a wrong yaw or size makes the fingers close on a corner or miss. The depth
     shows the flat top whole, as a real pipeline would segment it. ``None`` (keep the detection)
@@ -131,9 +148,13 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     H, W = depth.shape
     v, u = np.nonzero(np.isfinite(depth))
     uv = np.stack([u, v], axis=1).astype(np.float64)
-    z_world = deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u])[:, 2]
+    pts = deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u])
+    normal = top_plane_normal(pts, (u - seen.rbox[0]) ** 2 + (v - seen.rbox[1]) ** 2
+                              <= max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2) ** 2, top_z)
+    centre_world = ray_plane_points(camera.K, camera.T_world_cam, seen.rbox[None, :2], top_z)[0]
+    plane_z = float(centre_world @ normal / normal[2])  # the plane through the centre, at x = y = 0
     on_plane = np.zeros((H, W), np.uint8)
-    keep = np.abs(z_world - top_z) < PLANE_TOLERANCE
+    keep = np.abs((pts - centre_world) @ normal) < PLANE_TOLERANCE
     on_plane[v[keep], u[keep]] = 1
     on_plane = cv2.morphologyEx(on_plane, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))  # bridge noise pinholes
     _, labels = cv2.connectedComponents(on_plane, connectivity=8)
@@ -144,7 +165,8 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     vs, us = np.nonzero(labels == np.bincount(near).argmax())
     if len(us) < MIN_PLANE_PIXELS:
         return None
-    pts_xy = ray_plane_points(camera.K, camera.T_world_cam, np.stack([us, vs], 1).astype(np.float64), top_z)[:, :2]
+    pts_xy = ray_plane_points(camera.K, camera.T_world_cam, np.stack([us, vs], 1).astype(np.float64), plane_z,
+                              normal)[:, :2]
     (cx, cy), (w, h), angle = cv2.minAreaRect(pts_xy.astype(np.float32))
     pixel_m = np.sqrt(polygon_area(detected_xy) / max(1.0, polygon_area(face_polygon_px(seen))))
     rbox = np.array([cx, cy, w + pixel_m, h + pixel_m, angle], float)
@@ -153,10 +175,11 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     return rbox_to_polygon(rbox)
 
 
-def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> Face3D | None:
+def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], refit: bool = True) -> Face3D | None:
     """The face in the world from its centre pixel and depth (see the module docstring), or None.
 
     None too when the "face" lies on the table (below ``MIN_TOP_HEIGHT``): a false detection.
+    ``refit=False`` keeps a rectangle's detected outline (to show what the detector alone contributes).
     """
     z_cam = face_depth(seen, depths)
     if z_cam is None:
@@ -165,9 +188,9 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...]) -> F
     if top_z < MIN_TOP_HEIGHT:
         return None
     poly = ray_plane_points(camera.K, camera.T_world_cam, face_polygon_px(seen), top_z)[:, :2]
-    if seen.shape == "rectangle":
-        refit = refit_top_face(camera, seen, depths, top_z, poly)
-        poly = poly if refit is None else refit
+    if seen.shape == "rectangle" and refit:
+        refitted = refit_top_face(camera, seen, depths, top_z, poly)
+        poly = poly if refitted is None else refitted
     fit = polygon_to_rbox(poly)  # world xy metres; centre = area centroid
     if seen.shape == "ellipse":
         width = length = 2.0 * float(np.sqrt(polygon_area(poly) / np.pi))
@@ -192,43 +215,100 @@ def distinct_faces(faces: list[Face3D], max_iou: float = 0.5) -> list[Face3D]:
     return kept
 
 
-def _rectangle(centre_xy, axis_yaw, half_along, half_across) -> np.ndarray:
-    a = np.array([np.cos(axis_yaw), np.sin(axis_yaw)])
-    b = np.array([-a[1], a[0]])
-    return np.array([centre_xy + sa * half_along * a + sb * half_across * b
-                     for sa, sb in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+@dataclass(frozen=True)
+class HeightMap:
+    """What the camera sees of the table and everything on it: the world points (N, 3) of the frames'
+    per-pixel median depth. The planner keeps the fingers, palm and wrist clear of them -- neighbours,
+    distractors, anything undetected -- and finds what the finger tips would land on."""
+
+    points: np.ndarray
+
+    @classmethod
+    def from_depth(cls, camera: Camera, depths: tuple[np.ndarray, ...], step: int = 2) -> "HeightMap":
+        """Every ``step``-th pixel in each direction (the fingers are wider than 2 pixels' footprint)."""
+        stack = np.stack([d[::step, ::step] for d in depths]).astype(np.float64)
+        stack[stack <= 0] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # pixels with no valid depth in any frame
+            depth = np.nanmedian(stack, axis=0)
+        v, u = np.nonzero(np.isfinite(depth))
+        uv = np.stack([u, v], axis=1).astype(np.float64) * step
+        return cls(deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u]))
+
+    def around(self, face: Face3D, radius: float = 0.25) -> np.ndarray:
+        """Points within ``radius`` (xy) of the face that are not the face's own object: neither on or under
+        its top (within ``OWN_MARGIN`` of its outline, up to 1 cm above it) -- its walls seen obliquely."""
+        p = self.points
+        near = p[np.hypot(p[:, 0] - face.centre_world[0], p[:, 1] - face.centre_world[1]) < radius]
+        own = (outside_distance(face.polygon_xy, near[:, :2]) < OWN_MARGIN) & (near[:, 2] < face.top_z + 0.01)
+        return near[~own]
 
 
-def clearance(cell: Cell, face: Face3D, others: list[Face3D], yaw: float, opening: float, tip_z: float) -> float:
-    """The largest tested margin (m) around the finger pads, palm and wrist free of taller neighbours; -1 if none."""
+def outside_distance(convex_xy: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
+    """How far each point lies outside a convex polygon, as the largest distance beyond one of its edge
+    lines (0 or less inside; beyond a corner it is the mitred, not the round, distance)."""
+    poly = np.asarray(convex_xy, dtype=np.float64)
+    edges = np.roll(poly, -1, axis=0) - poly
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.maximum(np.linalg.norm(edges, axis=1, keepdims=True),
+                                                                          1e-12)
+    inward = np.einsum("kd,kd->k", poly.mean(axis=0) - poly, normals) > 0
+    normals[inward] *= -1  # point them outward, whatever the polygon's orientation
+    if not len(pts_xy):
+        return np.zeros(0)
+    return np.max(np.einsum("pkd,kd->pk", pts_xy[:, None, :] - poly[None], normals), axis=1)
+
+
+def _part_distance(pts_ab: np.ndarray, centre_ab, half_ab) -> np.ndarray:
+    """How far (m) each point lies outside an axis-aligned rectangle in the gripper's (a, b) frame (< 0: inside)."""
+    d = np.abs(pts_ab - np.asarray(centre_ab)) - np.asarray(half_ab)
+    return np.max(d, axis=1)
+
+
+def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, opening: float) -> tuple[float, float]:
+    """(fingertip height, clearance) of a top-down grasp of ``face`` closing along ``yaw``.
+
+    The tips go ``DEPTH_FRACTION`` of the way down from the top to whatever lies under the finger pads
+    (the table, the box a box stands on, a neighbour's top), stopping 5 mm above it and no closer than
+    ``MIN_TIP_HEIGHT`` to the table; the clearance is the smallest distance from a pad, the palm or the
+    wrist to an obstacle point higher than that part's bottom (capped at ``ENOUGH_CLEARANCE``; negative:
+    it would hit something). Clearance -1 when the pads would grip less than ``MIN_GRIP`` of the object.
+    """
     g = cell.gripper
     width, thick, length = g.pad_size
     c = face.centre_world[:2]
-    direction = np.array([np.cos(yaw), np.sin(yaw)])
-    best = -1.0
-    for margin in CLEARANCE_STEPS:
-        parts = [(_rectangle(c + s * (opening / 2 + thick / 2) * direction, yaw, thick / 2 + margin,
-                             width / 2 + margin), tip_z) for s in (1, -1)]
-        parts.append((_rectangle(c, yaw, g.palm_size[1] / 2 + margin, g.palm_size[0] / 2 + margin), tip_z + length))
-        wrist = tip_z + length + g.palm_size[2]  # the UR5's wrist housings sit above the palm
-        parts.append((_rectangle(c, yaw, WRIST_HALF_SIZE + margin, WRIST_HALF_SIZE + margin), wrist))
-        if any(o.top_z > bottom and polygon_iou(rect, o.polygon_xy) > 0 for rect, bottom in parts for o in others):
-            break
-        best = margin
-    return best
+    along = np.array([np.cos(yaw), np.sin(yaw)])      # the closing direction
+    across = np.array([-along[1], along[0]])
+    rel = obstacles[:, :2] - c
+    ab = np.stack([rel @ along, rel @ across], axis=1)
+    z = obstacles[:, 2]
+    pads = [((s * (opening / 2 + thick / 2), 0.0), (thick / 2, width / 2)) for s in (1, -1)]
+    under = np.concatenate([z[_part_distance(ab, ctr, half) <= 0] for ctr, half in pads] + [np.zeros(1)])
+    floor = float(under.max())
+    height = face.top_z - floor
+    tip_z = max(face.top_z - np.clip(DEPTH_FRACTION * height, MIN_GRIP, g.finger_length - 0.015),
+                floor + 0.005, MIN_TIP_HEIGHT)
+    if face.top_z - tip_z < MIN_GRIP - 1e-9:
+        return tip_z, -1.0
+    parts = pads + [((0.0, 0.0), (g.palm_size[1] / 2, g.palm_size[0] / 2)),
+                    ((0.0, 0.0), (WRIST_HALF_SIZE, WRIST_HALF_SIZE))]
+    bottoms = [tip_z, tip_z, tip_z + length, tip_z + length + g.palm_size[2]]
+    free = ENOUGH_CLEARANCE
+    for (ctr, half), bottom in zip(parts, bottoms):
+        above = z > bottom
+        if np.any(above):
+            free = min(free, float(np.min(_part_distance(ab[above], ctr, half))))
+    return tip_z, free
 
 
-def plan_grasp(cell: Cell, face: Face3D, others: list[Face3D]) -> GraspPlan | str:
-    """The best reachable top-down grasp of ``face``; or the failure reason ("unreachable")."""
+def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
+    """The best reachable top-down grasp of ``face`` among what ``heights`` shows around it; or "unreachable"."""
     g = cell.gripper
     if face.width > g.stroke - 0.01:
         return "unreachable"  # wider than the gripper opens
     opening = min(g.stroke, face.width + 2 * OPENING_MARGIN)
-    depth = np.clip(DEPTH_FRACTION * face.top_z, 0.015, g.finger_length - 0.015)
-    tip_z = max(face.top_z - depth, MIN_TIP_HEIGHT)
-    tallest_other = max([o.top_z for o in others], default=0.0)
+    obstacles = heights.around(face)
+    tallest_other = float(obstacles[:, 2].max()) if len(obstacles) else 0.0
     pre_z = max(face.top_z, tallest_other) + PRE_GRASP_HEIGHT
-    lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
     if face.seen.shape == "ellipse":
         yaws = [2 * np.pi * k / CYLINDER_YAWS for k in range(CYLINDER_YAWS)]
     else:
@@ -236,8 +316,9 @@ def plan_grasp(cell: Cell, face: Face3D, others: list[Face3D]) -> GraspPlan | st
         yaws = [face.short_axis_yaw + k * 2 * np.pi / turns for k in range(turns)]
     best, best_key = None, None
     for yaw in yaws:
+        tip_z, free = grasp_room(cell, face, obstacles, yaw, opening)
+        lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
         T = top_down_tcp(np.array([*face.centre_world[:2], tip_z]), yaw)
-        free = clearance(cell, face, others, yaw, opening, tip_z)
         q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
         q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
         q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)

@@ -26,7 +26,8 @@ class ContactLog:
     """Unwanted contacts seen during motions: (phase, what touched, other body), the first time each.
 
     The gripper may touch the ``allowed`` body (the target); once an object is ``carried``, its own
-    contacts with other objects count too (a carried box striking a can is a collision).
+    contacts with other objects count too (a carried box striking a can is a collision) -- except while
+    it is lifted straight up out of a pile, where it slides along the neighbours it touched as it stood.
     """
 
     allowed: set[int] = field(default_factory=set)
@@ -41,9 +42,9 @@ class ContactLog:
         for link, body in cell.robot_contacts():
             if not (body in self.allowed and link in cell.gripper_links):
                 self._add(phase, cell.link_name(link), body)
-        if self.carried is not None:
+        if self.carried is not None and phase != "lift":
             for body in cell.contacts_of(self.carried):
-                if body in cell.placed:
+                if body in cell.placed or body in cell.distractors:
                     self._add(phase, "carried object", body)
 
     def collided(self) -> bool:
@@ -54,8 +55,12 @@ class ContactLog:
         if not self.events:
             return ""
         phase, part, body = self.events[0]
-        other = "the table" if body == cell.table else (cell.placed[body].obj.name if body in cell.placed
-                                                        else f"body {body}")
+        if body == cell.table:
+            other = "the table"
+        elif body in cell.placed:
+            other = cell.placed[body].obj.name
+        else:
+            other = f"the {cell.distractors[body].name} (a distractor)" if body in cell.distractors else f"body {body}"
         return f"{part} touched {other} during {phase}"
 
 

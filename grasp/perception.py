@@ -8,11 +8,13 @@ control failures:
   -> the projected quadrilateral -> its best rotated rectangle), for every top face at least half
   visible in the frame (by the renderer's per-pixel body ids) and inside the image.
 * ``detector`` -- the trained network, ``detector.load(W).detect(image_bgr, conf=...)`` with a score
-  threshold per shape (``DETECT_CONF``): the detector's default 0.25 for ellipses, whose tops score
-  high (a lower one lets oversized low-score ellipses into a face's median), and 0.04 for rectangles,
-  as the large cereal box's top scores only 0.05-0.12 with the trained weights; a face must still be
-  found in half the frames and have its top above the table in depth (:func:`grasp.grasp_pose.locate_face`).
-  The ``classical`` OpenCV baseline keeps its own threshold (its score is a fit quality).
+  threshold per shape, chosen by ``synthgen grasp tune`` on tuning seeds that the evaluation never uses
+  (:mod:`grasp.tuning`); a face must still be found in half the frames and have its top above the
+  table in depth (:func:`grasp.grasp_pose.locate_face`). The ``classical`` OpenCV baseline keeps its own
+  threshold (its score is a fit quality).
+
+Both take ``refit``: whether a box's top face is refit from depth (:func:`grasp.grasp_pose.refit_top_face`)
+or kept as perceived -- the report sets detector mode with and without it beside the oracle.
 
 The paper takes the median over 10 detections from the live stream. The scene is still while the arm
 waits, so its stream is one rendered view seen through the sensor 10 times: each frame gets its own
@@ -31,14 +33,13 @@ import numpy as np
 
 from grasp.camera import RGBD, noisy_depth
 from grasp.cell import Cell, top_face
-from synthgen.geometry import (angle_diff_deg, conic_to_ellipse, ellipse_to_polygon, normalize_rbox,
-                               polygon_to_rbox, project_circle, project_points, rbox_to_polygon)
+from synthgen.geometry import (conic_to_ellipse, ellipse_to_polygon, median_rbox, normalize_rbox, polygon_to_rbox,
+                               project_circle, project_points, rbox_to_polygon)
 
 PERCEPTION_MODES = ("detector", "oracle")
 N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
-DETECT_CONF = {"ellipse": 0.25, "rectangle": 0.04}  # detector score threshold per shape (see above)
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,9 @@ class OraclePerception:
     name = "oracle"
     colour_frames = 1  # it reads the simulator, not the images (one is kept for the failure strip)
 
+    def __init__(self, refit: bool = True):
+        self.refit = refit
+
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         labels = list(oracle_labels(cell, stream.truth).values())
         return [labels for _ in stream.depth_m]
@@ -139,11 +143,13 @@ class DetectorPerception:
     name = "detector"
     colour_frames = None  # every frame
 
-    def __init__(self, weights, device: str = "auto"):
+    def __init__(self, weights, conf: dict[str, float] | None = None, refit: bool = True, device: str = "auto"):
+        """``conf``: the score threshold per shape (``grasp tune``); ignored by the classical baseline."""
         from detector.detect import load  # torch is imported only on this path
 
         self.model = load(weights, device=device)
-        self.conf = None if str(weights) == "classical" else DETECT_CONF
+        self.conf = None if str(weights) == "classical" else dict(conf)
+        self.refit = refit
 
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         if self.conf is None:
@@ -173,9 +179,7 @@ def group_detections(per_frame: list[list[Label]], min_frames: int | None = None
     for g in groups:
         if len(g) < min_frames:
             continue
-        r = np.array([d.rbox for d in g])
-        angle = r[0, 4] + np.median(angle_diff_deg(r[:, 4], r[0, 4]))
-        rbox = normalize_rbox(np.array([*np.median(r[:, :4], axis=0), angle]))
+        rbox = median_rbox([d.rbox for d in g])
         seen.append(Seen(g[0].shape, rbox, float(np.mean([d.score for d in g])), len(g)))
     return sorted(seen, key=lambda s: -s.score)
 

@@ -119,6 +119,8 @@ def summarise(folder: Path, records: list[dict]) -> dict:
     """Counts of one setting (its trial ``records``): single picks, clutter groups, failure classes, time."""
     single = [r for r in records if r["protocol"] == "single"]
     clutter = [r for r in records if r["protocol"] == "clutter"]
+    feed = [r for r in records if r["protocol"] == "feed"]
+    feed_attempts = [Attempt(**a) for r in feed for a in r["attempts"]]
     single_attempts = [Attempt(**a) for r in single for a in r["attempts"]]
     clutter_attempts = [Attempt(**a) for r in clutter for a in r["attempts"]]
     per_object: dict[str, list[int]] = {}
@@ -135,9 +137,11 @@ def summarise(folder: Path, records: list[dict]) -> dict:
                        "succeeded": group_succeeded(attempts, len(r["objects"])),
                        "failures": [a.reason for a in attempts if not a.success]})
     unreachable = sum(a.reason == "unreachable" for a in single_attempts)
-    errors = [a.position_error_mm for a in single_attempts + clutter_attempts if not math.isnan(a.position_error_mm)]
+    errors = [a.position_error_mm for a in single_attempts + clutter_attempts + feed_attempts
+              if not math.isnan(a.position_error_mm)]
     return {
         "setting": folder.name,
+        "key": records[0]["key"] if records else {},
         "single_trials": len(single_attempts),
         "single_success": sum(a.success for a in single_attempts),
         "single_in_reach": len(single_attempts) - unreachable,
@@ -146,12 +150,21 @@ def summarise(folder: Path, records: list[dict]) -> dict:
         "clutter_succeeded": sum(g["succeeded"] for g in groups),
         "clutter_attempts": len(clutter_attempts),
         "clutter_picks": sum(a.success for a in clutter_attempts),
+        "redrawn_piles": sum(r.get("redrawn_piles", 0) for r in clutter),
+        "feed_episodes": len(feed),
+        "feed_appeared": sum(r["feed"]["appeared"] for r in feed),
+        "feed_delivered": sum(r["feed"]["delivered"] for r in feed),
+        "feed_attempts": len(feed_attempts),
+        "failures_feed": Counter(a.reason for a in feed_attempts if not a.success),
+        "feed": [{"index": r["index"], "objects": r["objects"], **r["feed"],
+                  "failures": [a.reason for a in map(lambda a: Attempt(**a), r["attempts"]) if not a.success]}
+                 for r in feed],
         "groups": groups,
         "failures_single": Counter(a.reason for a in single_attempts if not a.success),
         "failures_clutter": Counter(a.reason for a in clutter_attempts if not a.success),
         "median_position_error_mm": float(np.median(errors)) if errors else float("nan"),
         "wall_s": sum(r["wall_s"] for r in records),
-        "sim_s": sum(a.sim_s for a in single_attempts + clutter_attempts),
+        "sim_s": sum(a.sim_s for a in single_attempts + clutter_attempts + feed_attempts),
         "trials": len(records),
     }
 
@@ -166,32 +179,61 @@ def _table(headers, rows) -> list[str]:
     return lines + [""]
 
 
+def setting_line(key: dict) -> str:
+    """What a setting ran with, in words: evaluation seed, refit, and where the detector's thresholds came from."""
+    parts = [f"Evaluation seed {key.get('seed', '?')}", f"box tops {'refit from depth' if key.get('refit', True) else 'as perceived (no refit)'}"]
+    tuned = key.get("thresholds")
+    if tuned:
+        conf = ", ".join(f"{shape} {t:.2f}" for shape, t in tuned["conf"].items())
+        parts.append(f"detector thresholds {conf}, tuned on seeds {', '.join(map(str, tuned['tuning_seeds']))} "
+                     f"(F1 of seen faces {', '.join(f'{v:.3f}' for v in tuned['f1'].values())})")
+    return "; ".join(parts) + "."
+
+
+def per_object_table(summaries: list[dict]) -> list[str]:
+    """Single-object deliveries per object (rows) and setting (columns)."""
+    names = sorted({(name, kind) for s in summaries for name, (_, _, kind) in s["per_object"].items()})
+    if not names:
+        return []
+    rows = [(name, kind, *(_pct(*s["per_object"][name][:2]) if name in s["per_object"] else "-" for s in summaries))
+            for name, kind in names]
+    return ["## Single objects, per object and setting", ""] + _table(("object", "kind", *(s["setting"] for s in summaries)), rows)
+
+
 def render_report(summaries: list[dict], notes: list[str], left_out: list[str] = ()) -> str:
     lines = ["# Grasp trials in the simulated UR5 cell", "",
              "Protocol of the paper: single objects (12 objects, 6 cylinders and 6 boxes, x 10 random reachable "
-             "placements) and clutter (20 groups of 3-5 objects: 6 cylinder-only, 6 box-only, 8 mixed; a group "
-             "succeeds when every object is delivered with no failed attempt). Pybullet UR5 built from its DH "
+             "placements) and dense clutter (20 piles of 3-5 objects: 6 cylinder-only, 6 box-only, 8 mixed; "
+             "touching, stacked and leaning, settled by pybullet; a group succeeds when every object is delivered "
+             "with no failed attempt), and the feed loop (objects put down one at a time at random moments while "
+             "the robot works, one slid across the table; tracked on the live stream, grasped once at rest, "
+             "delivered to the handover pose). Each trial's table is a captured or procedural top with 1-3 "
+             "distractors and its own light. Pybullet UR5 built from its DH "
              "parameters, a two-finger Robotiq-style gripper (see `grasp/gripper.py` for why not the 3-finger), "
              "a ZED-like RGB-D camera rendered by TinyRenderer; grasp centre from the detected face's centre "
              "pixel and registered depth (median over 10 frames); a box's top face (both perception modes) is "
              "then refit from depth -- the pixels on the top plane connected to the centre pixel, their "
              "minimum-area rectangle on that plane -- so the grasp yaw and size do not take the detector's "
              "rbox angle error (`grasp.grasp_pose.refit_top_face`; the detection is kept when depth shows "
-             "too little). Detector score threshold for the grasp: 0.25 for ellipses, 0.04 for rectangles.",
+             "too little); a `-norefit` setting keeps the perceived outline instead, to show what the detector "
+             "alone contributes. Detector score thresholds are chosen by `synthgen grasp tune` on tuning seeds "
+             "whose scenes are never evaluated (each setting below names its seeds).",
              "",
              "## Summary beside the paper", ""]
     rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",
-             f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-", "-")]
+             f"{PAPER['clutter_succeeded']}/{PAPER['clutter_groups']}", "-", "-", "-")]
     for s in summaries:
         rows.append((s["setting"], _pct(s["single_success"], s["single_trials"]),
                      _pct(s["single_success"], s["single_in_reach"]),
                      f"{s['clutter_succeeded']}/{s['clutter_groups']}",
-                     _pct(s["clutter_picks"], s["clutter_attempts"]), f"{s['wall_s'] / 60:.1f} min"))
+                     _pct(s["clutter_picks"], s["clutter_attempts"]), _pct(s["feed_delivered"], s["feed_appeared"]),
+                     f"{s['wall_s'] / 60:.1f} min"))
     lines += _table(("setting", "single picks", "in-reach single picks", "clutter groups", "clutter attempts",
-                     "run time"), rows)
+                     "feed: objects delivered", "run time"), rows)
     lines += [f"Paper: {PAPER['note']}.", ""]
+    lines += per_object_table(summaries)
     for s in summaries:
-        lines += [f"## {s['setting']}", "", "### Single objects", ""]
+        lines += [f"## {s['setting']}", "", setting_line(s["key"]), "", "### Single objects", ""]
         lines += _table(("object", "kind", "delivered"),
                         [(name, kind, _pct(ok, n)) for name, (ok, n, kind) in sorted(s["per_object"].items())])
         lines += ["### Clutter groups", ""]
@@ -199,9 +241,18 @@ def render_report(summaries: list[dict], notes: list[str], left_out: list[str] =
                         [(g["index"], g["kind"], ", ".join(g["objects"]), g["attempts"],
                           f"{g['delivered']}/{len(g['objects'])}", "ok" if g["succeeded"] else "FAILED",
                           ", ".join(g["failures"]) or "-") for g in s["groups"]])
+        lines += [f"Settled piles drawn again because even exact perception found no way to take them apart: "
+                  f"{s['redrawn_piles']} (beside the {s['clutter_groups']} used; see `grasp/clutter.py`).", ""]
+        lines += ["### Feed: objects put down while the robot works, one slid across the table", ""]
+        lines += _table(("episode", "objects", "appeared", "delivered", "slid", "failures"),
+                        [(e["index"], ", ".join(e["objects"]), e["appeared"], e["delivered"],
+                          "-" if e.get("slid_object", "-") == "-" else
+                          f"{e['slid_object']} ({'delivered' if e.get('slid_delivered') else 'not delivered'})",
+                          ", ".join(e["failures"]) or "-") for e in s["feed"]])
         lines += ["### Failure classes", ""]
-        lines += _table(("class", "single", "clutter"),
-                        [(r, s["failures_single"].get(r, 0), s["failures_clutter"].get(r, 0)) for r in FAILURE_REASONS])
+        lines += _table(("class", "single", "clutter", "feed"),
+                        [(r, s["failures_single"].get(r, 0), s["failures_clutter"].get(r, 0),
+                          s["failures_feed"].get(r, 0)) for r in FAILURE_REASONS])
         per_trial = s["wall_s"] / s["trials"] if s["trials"] else float("nan")
         lines += [f"Median grasp-centre error {s['median_position_error_mm']:.2f} mm. Run time {s['wall_s']:.0f} s "
                   f"of trials ({per_trial:.2f} s per trial, {s['sim_s']:.0f} s simulated) on "

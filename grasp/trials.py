@@ -3,13 +3,19 @@
 Protocol (the paper's):
 
 * single object -- 12 objects (6 cylinders, 6 boxes) x 10 random reachable placements, one attempt each;
-* clutter -- 20 groups of 3-5 objects (6 cylinder-only, 6 box-only, 8 mixed), picked in closed loop:
-  the camera looks again after every pick, until the table is clear or ``n + 2`` attempts were made.
-  A group succeeds when every object is delivered with no failed attempt.
+* dense clutter -- 20 groups of 3-5 objects (6 cylinder-only, 6 box-only, 8 mixed) packed into a pile:
+  touching, boxes stacked and leaning (:mod:`grasp.clutter`); picked in closed loop: the camera looks
+  again after every pick, until the table is clear or ``n + 2`` attempts were made. A group succeeds
+  when every object is delivered with no failed attempt. The planner takes the freest face first, then
+  the tallest (the top of a stack), and keeps the fingers off what the depth shows around it.
+
+Every trial stands in the realistic cell of its scenery (:mod:`grasp.scenery`): a captured or procedural
+table top, 1-3 distractors, its own light.
 
 An attempt fails as *not detected* (nothing seen), *unreachable* (no IK solution for the grasp, or a
-face wider than the gripper opens), *collision* (the arm or gripper touched the table or an object
-other than the target), *slipped* (not held at the handover though the grasp pose was right) or
+face wider than the gripper opens), *collision* (the arm or gripper touched the table, a distractor or an
+object other than the target; or the carried object struck one on its way -- not while it is lifted
+straight out of a pile, sliding along the neighbours it stood against), *slipped* (not held at the handover though the grasp pose was right) or
 *pose error* (not held, and the estimated grasp pose was off by more than ``POSE_TOLERANCE_M`` /
 ``YAW_TOLERANCE_DEG``, or no depth was found on any seen face).
 
@@ -20,17 +26,22 @@ clutter: ``[seed, 1, group]``), so a trial repeats exactly and a killed run resu
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from grasp import motion
 from grasp.camera import CellLighting, look_at, render
-from grasp.cell import HOME_Q, Cell, SimObject, face_extent, footprint_radius, top_down_tcp, top_face
-from grasp.grasp_pose import ENOUGH_CLEARANCE, GraspPlan, distinct_faces, locate_face, plan_grasp
-from grasp.perception import Seen, capture_stream, face_outline_px, group_detections
+from grasp.cell import HOME_Q, Cell, SimObject, face_extent, top_down_tcp, top_face
+from grasp.clutter import dense_layout
+from grasp.scenery import DISTRACTORS_PER_TRIAL, Scenery
+from grasp.grasp_pose import (ENOUGH_CLEARANCE, MIN_CLEARANCE, GraspPlan, HeightMap, distinct_faces, locate_face,
+                              plan_grasp)
+from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels
 from synthgen.errors import UserError
-from synthgen.geometry import angle_diff_deg
+from synthgen.geometry import angle_diff_deg, polygon_iou, project_points
 from synthgen.scene import Camera
 
 FAILURE_REASONS = ("not detected", "unreachable", "collision", "slipped", "pose error")
@@ -38,10 +49,6 @@ POSE_TOLERANCE_M = 0.015
 YAW_TOLERANCE_DEG = 15.0
 #: Where single objects are placed: polar band in front of the robot (m, rad about +x).
 SINGLE_REGION = ((0.36, 0.62), (-0.55, 0.55))
-#: Clutter: groups are scattered within a disc about a centre near (0.5, 0); it starts at this radius
-#: and grows by 15 % whenever 50 draws found no free place (large objects spread wider).
-CLUTTER_RADIUS = 0.12
-CLUTTER_GAP = 0.02        # m between the footprint circles of neighbours
 MIN_TIPPING_DEG = 15.0   # poses that topple at a smaller tilt are left out (a box on its edge)
 GLOSSY_CYLINDER_P = 0.5   # share of cylinders with a glossy (metal) lid
 GLOSSY_BOX_P = 0.1        # share of boxes with a glossy (laminated) top
@@ -113,23 +120,51 @@ def tipping_angle_deg(primitive, T_rest_mesh: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(min(extent[0], extent[1]), extent[2])))
 
 
-def rest_poses(obj: SimObject, stroke: float) -> list[tuple[np.ndarray, float]]:
-    """The object's resting poses worth a trial, with probabilities: the gripper can close across the top
+def rest_poses(primitive, stroke: float) -> list[tuple[np.ndarray, float]]:
+    """A primitive's resting poses worth a trial, with probabilities: the gripper can close across the top
     face, and the pose is steady (tips over only past ``MIN_TIPPING_DEG``)."""
     out = []
-    for pose in obj.primitive.stable_poses:
+    for pose in primitive.stable_poses:
         T = np.asarray(pose["T_rest_mesh"], float)
-        face = top_face(obj.primitive, T)
-        if face is None or face_extent(face)[1] > stroke - 0.03 or tipping_angle_deg(obj.primitive, T) < MIN_TIPPING_DEG:
+        face = top_face(primitive, T)
+        if face is None or face_extent(face)[1] > stroke - 0.03 or tipping_angle_deg(primitive, T) < MIN_TIPPING_DEG:
             continue
         out.append((T, float(pose["probability"])))
-    if obj.kind == "cylinder":
+    if primitive.kind == "cylinder":
         out = out[:1]  # upright: a lying cylinder shows no top ellipse to grasp by
     return out
 
 
-def graspable(obj: SimObject, stroke: float) -> bool:
-    return bool(rest_poses(obj, stroke))
+def graspable(primitive, stroke: float) -> bool:
+    """Some steady resting pose of the primitive has a top face the gripper closes across."""
+    return bool(rest_poses(primitive, stroke))
+
+
+def select_objects(objects: list[SimObject], stroke: float) -> tuple[list[SimObject], list[str]]:
+    """The objects the gripper can take (by name), and a note for each one it cannot."""
+    usable, notes = [], []
+    for obj in sorted(objects, key=lambda o: o.name):
+        if graspable(obj.primitive, stroke):
+            usable.append(obj)
+        else:
+            notes.append(f"{obj.name} ({obj.kind}): no steady resting pose (tipping past "
+                         f"{MIN_TIPPING_DEG:.0f} deg) has a top face the {stroke * 1000:.0f} mm stroke can close across")
+    return usable, notes
+
+
+def protocol_objects(library: Path, stroke: float) -> tuple[list[SimObject], list[str]]:
+    """The library's objects the gripper can take (by name) and a note on each one left out.
+
+    A UserError when no cylinder or no box is left: the protocol needs both.
+    """
+    from grasp.cell import library_objects
+
+    objects, notes = select_objects(library_objects(library), stroke)
+    if not any(o.kind == "cylinder" for o in objects) or not any(o.kind == "box" for o in objects):
+        raise UserError(f"mesh library {library} needs at least one graspable cylinder and one box "
+                        f"(found {', '.join(o.name for o in objects) or 'none'}); build it with "
+                        "`synthgen meshes demo` or add scans with `synthgen meshes add`")
+    return objects, notes
 
 
 def _reachable(cell: Cell, top_world: np.ndarray) -> bool:
@@ -152,92 +187,87 @@ def _in_view(cell: Cell, face: dict, T_world_obj: np.ndarray, margin_px: float =
                 and outline[:, 1].max() <= H - 1 - margin_px)
 
 
-def sample_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool,
-                  tries: int = 300, restarts: int = 20) -> list[np.ndarray]:
-    """``T_world_obj`` for each object: a resting pose, a yaw and a place in reach and in view, apart.
-
-    The largest footprints are placed first; when an object finds no place in ``tries`` draws, the
-    whole layout is drawn again (at most ``restarts`` times).
-    """
-    for _ in range(restarts):
-        poses = []
-        for obj in objects:
-            options = rest_poses(obj, cell.gripper.stroke)
-            p = np.array([w for _, w in options])
-            T_rest = options[rng.choice(len(options), p=p / p.sum())][0]
-            poses.append((T_rest, footprint_radius(obj.primitive, T_rest)))
-        centre = np.array([0.50, 0.0]) + rng.uniform(-0.04, 0.04, 2)
-        placed: list[tuple[np.ndarray, float]] = []
-        out: dict[int, np.ndarray] = {}
-        spread = CLUTTER_RADIUS
-        for i in sorted(range(len(objects)), key=lambda i: -poses[i][1]):
-            T_world_obj = _free_place(cell, objects[i], *poses[i], placed, rng, clutter, centre, spread, tries)
-            if T_world_obj is None:
-                break
-            out[i] = T_world_obj
-            spread = max(spread, float(np.linalg.norm(placed[-1][0] - centre)))
-        else:
-            return [out[i] for i in range(len(objects))]
-    largest = max(objects, key=lambda o: float(np.linalg.norm(o.primitive.size_m)))
-    raise UserError(f"cannot place {', '.join(o.name for o in objects)} together in reach of the arm and in view of "
-                    f"the camera ({restarts} layouts drawn): the largest, {largest.name} "
-                    f"({' x '.join(f'{v * 1000:.0f}' for v in largest.primitive.size_m)} mm), may be too large for the "
-                    "cell's table; leave it out of the --library given to 'synthgen grasp eval'")
-
-
-def _free_place(cell: Cell, obj: SimObject, T_rest: np.ndarray, radius: float, placed: list, rng, clutter: bool,
-                centre: np.ndarray, spread: float, tries: int) -> np.ndarray | None:
-    """One object's pose clear of the ``placed`` footprints (appended to them), or None."""
-    for k in range(tries):
-        if clutter:
-            spread *= 1.15 if k and k % 50 == 0 else 1.0
-            r, a = spread * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
-            xy = centre + r * np.array([np.cos(a), np.sin(a)])
-        else:
-            (r0, r1), (a0, a1) = SINGLE_REGION
-            r, a = rng.uniform(r0, r1), rng.uniform(a0, a1)
-            xy = r * np.array([np.cos(a), np.sin(a)])
+def single_layout(cell: Cell, obj: SimObject, rng: np.random.Generator, tries: int = 300) -> np.ndarray:
+    """``T_world_obj`` for a single object: a resting pose, a yaw and a place in reach and in view."""
+    options = rest_poses(obj.primitive, cell.gripper.stroke)
+    p = np.array([w for _, w in options])
+    T_rest = options[rng.choice(len(options), p=p / p.sum())][0]
+    for _ in range(tries):
+        (r0, r1), (a0, a1) = SINGLE_REGION
+        r, a = rng.uniform(r0, r1), rng.uniform(a0, a1)
         yaw = rng.uniform(-np.pi, np.pi)
-        if any(np.linalg.norm(xy - q) < radius + rq + CLUTTER_GAP for q, rq in placed):
-            continue
-        T = np.eye(4)
         c, s = np.cos(yaw), np.sin(yaw)
+        T = np.eye(4)
         T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        T[:2, 3] = xy
+        T[:2, 3] = r * np.array([np.cos(a), np.sin(a)])
         T_world_obj = T @ T_rest
-        face = top_face(obj.primitive, T_world_obj)
-        top = T_world_obj[:3, :3] @ np.asarray(face["centre"], float) + T_world_obj[:3, 3]
-        if _in_view(cell, face, T_world_obj) and _reachable(cell, top):
-            placed.append((xy, radius))
+        if in_place(cell, obj, T_world_obj):
             return T_world_obj
-    return None
+    raise UserError(f"cannot place {obj.name} in reach of the arm and in view of the camera ({tries} places drawn): "
+                    f"at {' x '.join(f'{v * 1000:.0f}' for v in obj.primitive.size_m)} mm it may be too large for "
+                    "the cell's table; leave it out of the --library given to 'synthgen grasp eval'")
 
 
-def scene_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator,
-                 clutter: bool) -> tuple[CellLighting, list[np.ndarray]]:
-    """A trial's first draws: the light and each object's ``T_world_obj`` (UserError when no layout fits).
-    Drawing them from a fresh copy of a trial's generator checks its layout without running it."""
-    return CellLighting.sample(rng), sample_layout(cell, objects, rng, clutter)
+def in_place(cell: Cell, obj: SimObject, T_world_obj: np.ndarray) -> bool:
+    """The object's top face is inside the camera's view and a top-down grasp of it has IK solutions."""
+    face = top_face(obj.primitive, T_world_obj)
+    if face is None:
+        return False
+    top = T_world_obj[:3, :3] @ np.asarray(face["centre"], float) + T_world_obj[:3, 3]
+    return _in_view(cell, face, T_world_obj) and _reachable(cell, top)
 
 
-def clutter_seed(seed: int, index: int) -> list[int]:
-    """The seed of clutter group ``index``: everything the group draws comes from it."""
-    return [seed, 1, index]
+def glossy(obj: SimObject, rng: np.random.Generator) -> bool:
+    """Whether an object's top is glossy (metal lids, laminated boxes: depth holes), drawn from ``rng``."""
+    return bool(rng.random() < (GLOSSY_CYLINDER_P if obj.kind == "cylinder" else GLOSSY_BOX_P))
 
 
-def populate(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool) -> list[int]:
-    """Reset the cell, draw the light, place ``objects`` (glossy ones drawn too) and let them settle.
+def populate(cell: Cell, objects: list[SimObject], rng: np.random.Generator, clutter: bool,
+             scenery: Scenery | None = None) -> list[int]:
+    """Reset the cell, draw the light (and the table top and distractors of ``scenery``), place ``objects``
+    -- one alone, or a dense group (:func:`grasp.clutter.dense_layout`) -- and let them settle.
 
     Returns their body ids.
     """
+    cell.table_texture_bgr = scenery.table_texture(rng) if scenery is not None else None
     cell.reset()
-    cell.lighting, poses = scene_layout(cell, objects, rng, clutter)
-    uids = []
-    for obj, T in zip(objects, poses):
-        glossy = rng.random() < (GLOSSY_CYLINDER_P if obj.kind == "cylinder" else GLOSSY_BOX_P)
-        uids.append(cell.add_object(obj, T, glossy=bool(glossy)))
-    cell.settle(0.3)
+    cell.lighting = CellLighting.sample(rng)
+    if clutter:
+        uids, cell.redrawn_piles = dense_layout(cell, objects, rng, lambda o, T: in_place(cell, o, T), glossy,
+                                                lambda uids: clearable(cell, uids))
+    else:
+        cell.redrawn_piles = 0
+        T = single_layout(cell, objects[0], rng)
+        uids = [cell.add_object(objects[0], T, glossy=glossy(objects[0], rng))]
+        cell.settle(0.3)
+    if scenery is not None and scenery.distractors:
+        place_distractors(cell, scenery, rng)
     return uids
+
+
+def place_distractors(cell: Cell, scenery: Scenery, rng: np.random.Generator, tries: int = 100) -> None:
+    """1-3 distractors in view beside the objects (their footprints apart by 2 cm), settled."""
+    from grasp.clutter import footprint
+
+    taken = [footprint(p.obj.primitive, cell.object_pose(uid)) for uid, p in cell.placed.items()]
+    lo, hi = DISTRACTORS_PER_TRIAL
+    for _ in range(int(rng.integers(lo, hi + 1))):
+        d = scenery.distractors[int(rng.integers(len(scenery.distractors)))]
+        for _ in range(tries):
+            xy = np.array([0.5, 0.0]) + rng.uniform([-0.2, -0.3], [0.15, 0.3])
+            a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+            circle = xy + (d.radius + 0.02) * np.stack([np.cos(a), np.sin(a)], 1)
+            uv = project_points(cell.camera.K, cell.camera.T_cam_world, np.column_stack([circle, np.zeros(16)]))
+            inside = (uv.min() >= 0 and uv[:, 0].max() < cell.camera.width and uv[:, 1].max() < cell.camera.height)
+            if inside and not any(polygon_iou(circle, t) > 0 for t in taken):
+                yaw = rng.uniform(-np.pi, np.pi)
+                T = np.eye(4)
+                T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+                T[:3, 3] = [xy[0], xy[1], 0.002]
+                cell.add_distractor(d, T, [*rng.uniform(0.1, 0.95, 3), 1.0])
+                taken.append(circle)
+                break
+    cell.settle(0.5)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -300,22 +330,70 @@ def _drop_lost(cell: Cell) -> None:
         cell.remove_object(uid)
 
 
-def choose_plan(plans: list[GraspPlan], failed_xy: list[np.ndarray]) -> GraspPlan:
-    """Which face to grasp first: one not failed at before, then the freest, then the tallest.
+def choose_key(plan: GraspPlan, failed_xy: list[np.ndarray]) -> tuple:
+    """How much a plan is worth taking first: a face not failed at before, then the freest, then the tallest.
 
-    Taking tall objects first keeps the palm and wrist above the shorter neighbours that remain.
+    Taking tall objects first keeps the palm and wrist above the shorter neighbours that remain; a box
+    lying on another is taller than it, so the top of a stack goes first.
     """
-    def key(p: GraspPlan):
-        fresh = all(np.linalg.norm(p.face.centre_world[:2] - xy) > 0.03 for xy in failed_xy)
-        return fresh, min(p.clearance, ENOUGH_CLEARANCE), p.face.top_z, p.face.seen.score
+    fresh = all(np.linalg.norm(plan.face.centre_world[:2] - xy) > 0.03 for xy in failed_xy)
+    return fresh, min(plan.clearance, ENOUGH_CLEARANCE), plan.face.top_z, plan.face.seen.score
 
-    return max(plans, key=key)
+
+def choose_plan(plans: list[GraspPlan], failed_xy: list[np.ndarray]) -> GraspPlan:
+    """Which face to grasp first (:func:`choose_key`)."""
+    return max(plans, key=lambda p: choose_key(p, failed_xy))
+
+
+def clearable(cell: Cell, uids: list[int]) -> bool:
+    """Whether the planner, seeing the pile exactly (oracle faces, noise-free depth), finds a grasp clear of
+    every neighbour for one object after another until none is left -- each taken away (lifted out of the
+    world) and the rest let settle. The world is restored afterwards."""
+    c = cell.client
+    state = c.saveState()
+    try:
+        for _ in range(len(uids)):
+            frame = cell.capture()
+            faces = {}
+            for uid, lab in oracle_labels(cell, frame).items():
+                face = locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 1), (frame.depth_m,))
+                if face is not None:
+                    faces[uid] = face
+            heights = HeightMap.from_depth(cell.camera, (frame.depth_m,))
+            plans = {uid: plan_grasp(cell, f, heights) for uid, f in faces.items()}
+            free = {uid: p for uid, p in plans.items() if not isinstance(p, str) and p.clearance >= MIN_CLEARANCE}
+            if not free:
+                return False
+            taken = max(free, key=lambda u: choose_key(free[u], []))
+            c.resetBasePositionAndOrientation(taken, [10.0 + taken, 10.0, 5.0], [0, 0, 0, 1])  # out of the way
+            cell.settle(0.5)
+        return True
+    finally:
+        c.restoreState(state)
+        c.removeState(state)
+
+
+@dataclass(frozen=True)
+class Look:
+    """What one look gives the planner: a colour frame (for the failure strip), the faces seen, and the
+    depth frames they are located in."""
+
+    colour_bgr: np.ndarray
+    seen: list[Seen]
+    depth_m: tuple[np.ndarray, ...]
+
+
+def still_look(cell: Cell, perception, depth_noise: str, rng: np.random.Generator) -> Look:
+    """The paper's look at a still scene: one view through the sensor 10 times, detections grouped by face."""
+    stream = capture_stream(cell, depth_noise, rng, colour_frames=perception.colour_frames)
+    return Look(stream.colour_bgr[0], group_detections(perception.detect_stream(cell, stream)), stream.depth_m)
 
 
 def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Generator, recorder: Recorder,
                  protocol: str, group: int, group_kind: str, attempt: int,
-                 failed_xy: list[np.ndarray] = ()) -> Attempt:
-    """Look, choose a face (:func:`choose_plan`), grasp it and carry it to the handover pose."""
+                 failed_xy: list[np.ndarray] = (), look: Look | None = None) -> Attempt:
+    """Look (or take ``look``, made by the caller), choose a face (:func:`choose_plan`), grasp it and carry it
+    to the handover pose."""
     wall0, steps0 = time.perf_counter(), cell.steps
     nan = float("nan")
     recorder.start(attempt)
@@ -327,17 +405,18 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
                        float(xy[0]), float(xy[1]), n_seen, (cell.steps - steps0) * cell.time_step,
                        time.perf_counter() - wall0)
 
-    stream = capture_stream(cell, depth_noise, rng, colour_frames=perception.colour_frames)
-    seen = group_detections(perception.detect_stream(cell, stream))
+    look = still_look(cell, perception, depth_noise, rng) if look is None else look
+    seen = look.seen
     n_seen = len(seen)
-    recorder.top(stream.colour_bgr[0], seen)
+    recorder.top(look.colour_bgr, seen)
     if not seen:
         return row(False, "not detected")
-    faces = distinct_faces([f for f in (locate_face(cell.camera, s, stream.depth_m) for s in seen) if f is not None])
+    faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, perception.refit) for s in seen)
+                            if f is not None])
     if not faces:
         return row(False, "pose error", "no valid depth on any seen face")
-    plans = [p for p in (plan_grasp(cell, f, [o for o in faces if o is not f]) for f in faces)
-             if not isinstance(p, str)]
+    heights = HeightMap.from_depth(cell.camera, look.depth_m)
+    plans = [p for p in (plan_grasp(cell, f, heights) for f in faces) if not isinstance(p, str)]
     if not plans:
         return row(False, "unreachable", "no face has a grasp with IK solutions that the gripper spans")
     plan = choose_plan(plans, list(failed_xy))
@@ -419,22 +498,39 @@ def protocol_plan(objects: list[SimObject], seed: int, quick: bool, placements: 
     return Plan(single, clutter)
 
 
+def single_seed(seed: int, name: str, placement: int) -> list[int]:
+    """The generator seed of a single-object trial: the run's seed, the object (by name), the placement."""
+    return [seed, zlib.crc32(name.encode()), placement]
+
+
+def clutter_seed(seed: int, group: int) -> list[int]:
+    """The generator seed of clutter group ``group`` of the run seeded ``seed``."""
+    return [seed, 1, group]
+
+
+def check_layout(cell: Cell, objects: list[SimObject], trial_seed: list[int], clutter: bool,
+                 scenery: Scenery | None = None) -> None:
+    """Draw a trial's scene from a fresh generator of its seed, as the trial will (UserError when no layout
+    fits): ``grasp eval`` checks every pending trial so before running any, and writes nothing when one fails."""
+    populate(cell, objects, np.random.default_rng(trial_seed), clutter, scenery)
+
+
 def run_single(cell: Cell, obj: SimObject, trial_seed: list[int], perception, depth_noise: str,
-               recorder: Recorder, index: int = 0) -> list[Attempt]:
+               recorder: Recorder, index: int = 0, scenery: Scenery | None = None) -> list[Attempt]:
     """Single-object trial: ``obj`` at a random reachable place drawn from ``trial_seed`` alone, one attempt.
 
     (The evaluation seeds a trial by (seed, object, placement), so the quick subset repeats full-run trials.)
     """
     rng = np.random.default_rng(trial_seed)
-    populate(cell, [obj], rng, clutter=False)
+    populate(cell, [obj], rng, clutter=False, scenery=scenery)
     return [attempt_pick(cell, perception, depth_noise, rng, recorder, "single", index, obj.kind, 0)]
 
 
 def run_clutter(cell: Cell, objects: list[SimObject], index: int, kind: str, perception, depth_noise: str,
-                seed: int, recorder: Recorder) -> list[Attempt]:
+                seed: int, recorder: Recorder, scenery: Scenery | None = None) -> list[Attempt]:
     """Clutter group ``index``: pick in closed loop until the table is clear or ``n + 2`` attempts."""
     rng = np.random.default_rng(clutter_seed(seed, index))
-    populate(cell, objects, rng, clutter=True)
+    populate(cell, objects, rng, clutter=True, scenery=scenery)
     attempts = []
     failed_xy = []
     while cell.placed and len(attempts) < len(objects) + 2:

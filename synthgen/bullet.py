@@ -6,35 +6,12 @@ stdout), where it would interleave with the command line's output; :func:`connec
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import os
-import sys
-
 import numpy as np
 import trimesh
 
-_LIBC = ctypes.CDLL(None)
+from synthgen.c_output import c_output_silenced
 
-
-@contextlib.contextmanager
-def c_output_silenced():
-    """Send what C code prints to file descriptors 1 and 2 to /dev/null for the duration."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    _LIBC.fflush(None)
-    saved = [os.dup(1), os.dup(2)]
-    with open(os.devnull, "w") as null:
-        os.dup2(null.fileno(), 1)
-        os.dup2(null.fileno(), 2)
-    try:
-        yield
-    finally:
-        _LIBC.fflush(None)
-        for fd, copy in zip((1, 2), saved):
-            os.dup2(copy, fd)
-            os.close(copy)
-
+__all__ = ["c_output_silenced", "connect", "is_concave", "quat_xyzw", "simplified_hull"]
 
 with c_output_silenced():
     import pybullet

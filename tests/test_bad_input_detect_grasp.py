@@ -109,8 +109,9 @@ def test_grasp_eval_with_objects_that_find_no_layout_is_one_line_and_writes_noth
     monkeypatch.setenv("SYNTHGEN_CACHE", str(tmp_path / "cache"))
     library = tmp_path / "meshes"
     write_object(library, "can", "cylinder", {"radius": 0.035, "height": 0.1}, can_mesh(), (200, 40, 40))
-    for name in ("pasta", "spaghetti"):  # 34 cm boxes: graspable one by one, three do not fit the table
-        dims = {"extents": [0.34, 0.1, 0.1]}
+    for name in ("pasta", "spaghetti"):  # 1.2 m boxes: graspable across, but longer than the camera's view
+        # (34 cm boxes no longer do: dense clutter packs three of them, touching, into the view)
+        dims = {"extents": [1.2, 0.1, 0.1]}
         write_object(library, name, "box", dims, box_mesh(dims), (240, 200, 30))
     out = tmp_path / "grasp"
     error_line(invoke("grasp", "eval", "--perception", "oracle", "--quick", "--no-strips", "--library", library,

@@ -101,6 +101,34 @@ def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path
         assert set(json.loads((tmp_path / name / "eval.json").read_text())) == EVAL_KEYS
 
 
+def test_checkpoint_tracks_a_video_of_the_rendered_images(rendered8, trained, tmp_path):
+    from detector.data import load_split
+    from detector.detect import Detection
+    from detector.evaluate import compute_metrics
+    from detector.video import detect_video
+
+    records = load_split(rendered8, "train")
+    clip = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"mp4v"), 5.0, (320, 240))
+    for rec in records:
+        for _ in range(3):  # each rendered image held for three frames
+            writer.write(cv2.imread(str(rec.path)))
+    writer.release()
+    result = detect_video(clip, trained / "last.pt", tmp_path / "out", device="cpu")
+    frames = json.loads(result.json.read_text())["frames"]
+    assert result.frames == len(frames) == 24
+    # Through mp4v and the rectangular letterbox, the frames still score near the images (>= 0.9 on the PNGs
+    # through the square letterbox). This toy network (60 steps, no augmentation) has only seen the square
+    # canvas's padding: on main's renderer and training schedule the rectangular canvas scores 0.69 on the PNGs
+    # themselves, and the same on the video, so the bar is 0.6 -- a net trained with augmentation does not care.
+    last_of_each = [[Detection(d["shape"], np.array(d["detected_rbox"]), d["score"]) for d in f["detections"]]
+                    for f in frames[2::3]]
+    assert compute_metrics(last_of_each, [r.targets for r in records])[0]["mAP@0.5"] >= 0.6
+    for k in range(0, 24, 3):  # a still image: every object keeps its id for the three frames
+        ids = [sorted(d["id"] for d in f["detections"]) for f in frames[k:k + 3]]
+        assert ids[0] == ids[1] == ids[2] and ids[0]
+
+
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path, monkeypatch):
     import detector.train as train_module
 

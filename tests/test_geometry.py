@@ -378,3 +378,10 @@ def test_clip_polygon_is_shapely_intersection_and_min_area_rbox_is_the_smallest_
         held = Polygon(g.rbox_to_polygon(box))
         assert expected.difference(held).area < 1e-9 * expected.area
         assert held.area == pytest.approx(expected.minimum_rotated_rectangle.area, rel=1e-9)
+
+
+def test_median_rbox_takes_angles_modulo_the_shapes_period():
+    boxes = np.array([[10, 20, 40, 20, 89.0], [11, 21, 42, 19, -89.0], [12, 19, 41, 22, -87.0]])
+    np.testing.assert_allclose(g.median_rbox(boxes), [11, 20, 41, 20, -89.0])  # not 89 - 89 - 87 over 3
+    squares = np.array([[0, 0, 30, 30, 44.0], [0, 0, 30, 30, -44.0], [0, 0, 30, 30, 45.0]])
+    assert abs(g.angle_diff_deg(g.median_rbox(squares, period=90.0)[4], 45.0, 90.0)) < 1e-9

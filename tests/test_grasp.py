@@ -13,20 +13,7 @@ from grasp.grasp_pose import locate_face
 from grasp.perception import Label, OraclePerception, Seen, capture_stream, group_detections, oracle_labels
 from grasp.trials import Attempt, Recorder, run_single
 from synthgen.geometry import angle_diff_deg, deproject_points, project_points, ray_plane_points
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("SYNTHGEN_CACHE", str(tmp_path_factory.mktemp("cache")))
-        yield
-
-
-@pytest.fixture(scope="module")
-def cell():
-    c = cl.Cell()
-    yield c
-    c.close()
+from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
 
 
 @pytest.fixture(scope="module")
@@ -182,6 +169,8 @@ def test_depth_refit_corrects_a_detection_rotated_20_degrees(cell, objects):
         assert abs(angle_diff_deg(np.degrees(face.short_axis_yaw), 35.0 + 90.0)) < 2.0
         assert np.linalg.norm(face.centre_world - [0.50, 0.05, 0.09]) < 3e-3
         assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15) < 5e-3
+        kept = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m, refit=False)
+        assert abs(abs(angle_diff_deg(np.degrees(kept.short_axis_yaw), 35.0 + 90.0)) - 20.0) < 4.0  # as detected
 
 
 def test_scripted_grasp_of_a_known_cylinder_succeeds(cell, objects):

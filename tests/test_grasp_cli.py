@@ -13,13 +13,7 @@ from click.testing import CliRunner
 from synthgen.atomic import write_json
 from synthgen.cli import main
 from synthgen.meshes.primitive import Primitive, labelled_faces
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("SYNTHGEN_CACHE", str(tmp_path_factory.mktemp("cache")))
-        yield
+from grasp_fixtures import _cache  # noqa: F401 (pytest fixtures)
 
 
 def _store(library, name, kind, dims, mesh, rgb):
@@ -54,12 +48,14 @@ def test_quick_oracle_eval_writes_report_and_csv_and_resumes(library, tmp_path):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     assert "single 3/3" in result.output and "clutter groups 1/1" in result.output
+    assert "feed 2/2 delivered" in result.output
     report = (out / "report.md").read_text()
     assert "| oracle-none-quick | 3/3 (100.0 %)" in report
     assert "tray (box): no steady resting pose" in report  # too wide for the gripper: left out, said so
     rows = list(csv.DictReader((out / "trials.csv").open()))
-    assert len(rows) == 3 + 3 and all(r["success"] == "True" for r in rows)
-    assert {r["protocol"] for r in rows} == {"single", "clutter"}
+    assert len(rows) == 3 + 3 + 2 and all(r["success"] == "True" for r in rows)
+    assert {r["protocol"] for r in rows} == {"single", "clutter", "feed"}
+    assert "| oracle-none-quick | 3/3 (100.0 %) | 3/3 (100.0 %) | 1/1 | 3/3 (100.0 %) | 2/2 (100.0 %) |" in report
     records = sorted((out / "oracle-none-quick" / "records").glob("*.json"))
     before = [p.stat().st_mtime_ns for p in records]
     again = CliRunner().invoke(main, args)  # everything is done: nothing is rerun

@@ -57,6 +57,14 @@ def test_every_demo_object_refits_its_generating_parameters(library, obj):
         assert p.texture == "none"
 
 
+def test_demo_library_has_six_cylinders_and_six_boxes_the_gripper_can_take(library):
+    from grasp.gripper import Gripper
+    from grasp.trials import graspable
+
+    kinds = [e.primitive.kind for e in load_library(library) if graspable(e.primitive, Gripper().stroke)]
+    assert kinds.count("cylinder") >= 6 and kinds.count("box") >= 6
+
+
 def test_list_show_and_if_empty(library, tmp_path):
     runner = CliRunner()
     listed = runner.invoke(main, ["meshes", "list", "--library", str(library)])

@@ -52,6 +52,7 @@ from synthgen.geometry.projection import (
     ray_plane_points,
 )
 from synthgen.geometry.rbox import (
+    median_rbox,
     min_area_rbox,
     normalize_rbox,
     polygon_area,
@@ -64,7 +65,8 @@ from synthgen.geometry.rbox import (
 
 # The torch half (vectorised IoU and NMS) loads on first use, so numpy-only callers such as the
 # render workers do not pay for importing torch.
-_TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "rotated_nms")
+_TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "shape_iou_matrix",
+                "rotated_nms")
 
 
 def __getattr__(name):
@@ -89,6 +91,7 @@ __all__ = [
     "ellipse_iou",
     "ellipse_to_conic",
     "ellipse_to_polygon",
+    "median_rbox",
     "min_area_rbox",
     "normalize_conic",
     "normalize_rbox",

@@ -307,6 +307,13 @@ def ellipse_iou_matrix(a, b, n=64):
     return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), _ellipse(n))
 
 
+def shape_iou_matrix(a, b, shape):
+    """IoU ``(N, M)`` of rboxes ``a (N, 5)`` and ``b (M, 5)`` as the named shape, "rectangle" or "ellipse"."""
+    if shape not in ("rectangle", "ellipse"):
+        raise ValueError(f"shape must be 'rectangle' or 'ellipse', got {shape!r}")
+    return (ellipse_iou_matrix if shape == "ellipse" else rbox_iou_matrix)(a, b)
+
+
 def rotated_nms(rboxes, scores, iou_threshold, shape="rectangle", block=256):
     """Greedy NMS: indices (``LongTensor``, by falling score) of the boxes kept from ``rboxes (N, 5)``.
 

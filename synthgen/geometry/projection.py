@@ -41,11 +41,13 @@ def deproject_points(K, T_world_cam, uv_px, depth_m):
     return pixel_rays(K, T_world_cam, uv_px) * z + np.asarray(T_world_cam, dtype=np.float64)[:3, 3]
 
 
-def ray_plane_points(K, T_world_cam, uv_px, plane_z_world):
-    """World points ``(N, 3)`` where the rays through ``uv_px`` meet the horizontal plane ``z = plane_z_world``."""
+def ray_plane_points(K, T_world_cam, uv_px, plane_z_world, normal_world=(0.0, 0.0, 1.0)):
+    """World points ``(N, 3)`` where the rays through ``uv_px`` meet a plane: the one through
+    ``(0, 0, plane_z_world)`` with normal ``normal_world`` -- by default the horizontal ``z = plane_z_world``."""
     rays_world = pixel_rays(K, T_world_cam, uv_px)
     origin = np.asarray(T_world_cam, dtype=np.float64)[:3, 3]
-    t = (plane_z_world - origin[2]) / rays_world[:, 2:3]
+    n = np.asarray(normal_world, dtype=np.float64)
+    t = (n[2] * plane_z_world - origin @ n) / (rays_world @ n)[:, None]
     return origin + rays_world * t
 
 

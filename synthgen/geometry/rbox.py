@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from synthgen.geometry.affine import as_homogeneous
+from synthgen.geometry.angles import angle_diff_deg
 
 # Corners in cv2.boxPoints order, as (along e_u, along e_v) multiples of the half sizes.
 _CORNER_SIGNS = np.array([[-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]])
@@ -37,6 +38,20 @@ def normalize_rbox(rbox):
     rbox[..., 3] = np.where(swap, w, h)
     rbox[..., 4] = wrap_angle_deg(rbox[..., 4] + np.where(swap, 90.0, 0.0))
     return rbox
+
+
+def median_rbox(rboxes, period=180.0):
+    """The per-parameter median of boxes ``(N, 5)`` in normal form: one robust box for many sightings.
+
+    Centre and sizes are plain medians; the angle is the first box's plus the median of every angle's
+    difference from it under the shape's ``period`` (:func:`angle_diff_deg`), so sightings either side
+    of the -90/90 wrap, or a square's quarter turns, do not average to a wrong angle.
+    """
+    r = _as_rboxes(rboxes).reshape(-1, 5)
+    if not len(r):
+        raise ValueError("median_rbox needs at least one box")
+    angle = r[0, 4] + np.median(angle_diff_deg(r[:, 4], r[0, 4], period))
+    return normalize_rbox(np.array([*np.median(r[:, :4], axis=0), angle]))
 
 
 def rbox_axes(rbox):

@@ -58,6 +58,9 @@ DEMO_OBJECTS: tuple[DemoObject, ...] = (
     DemoObject("tea_box", "box", (150.0, 75.0, 65.0), "GREEN TEA", ((40, 140, 80), (240, 240, 230)), 2.0, "obj"),
     DemoObject("cereal_box", "box", (280.0, 195.0, 70.0), "CORN FLAKES", ((250, 250, 245), (230, 50, 40)), 2.0, "glb"),
     DemoObject("ball", "sphere", (68.0,), "BALL", ((210, 230, 50), (250, 250, 250)), 0.0, "ply"),
+    # Appended (object i is drawn from rng [seed, i]: the others stay byte-identical): with the pie box too
+    # wide for the gripper across either side, this makes the sixth box the grasp protocol can take.
+    DemoObject("sugar_box", "box", (140.0, 90.0, 45.0), "SUGAR", ((245, 245, 250), (30, 70, 160)), 2.0, "obj"),
 )
 
 

@@ -1,0 +1,200 @@
+"""The handover loop (``grasp eval --protocol feed``): a person puts objects down while the robot works.
+
+An episode starts with an empty table (its scenery and distractors) and ``n`` objects that appear one
+at a time at random moments (``ARRIVAL_S`` apart, in simulated time), each where a person would put it:
+somewhere free in the work area, not under the robot's hand, dropped from a few centimetres with a
+random yaw -- whatever the robot is doing then (:meth:`grasp.cell.Cell.at`). One of them is slid
+instead: pushed across the table toward the work area's centre at 0.8-1.1 m/s, from 7-13 cm out, so
+that friction stops it about where a placed object would have stood.
+
+The robot watches the live stream: frames at ``WATCH_HZ``, each detected (or labelled, for the oracle) and
+fed to the online tracker of :mod:`detector.tracking`, whose 10-frame median is the paper's median. A
+track is *at rest* when its window holds 10 detections with no restart and its centre stayed within
+``REST_PX`` of their median; only objects at rest are grasped, so the slid one is followed while it
+moves and taken once it stops. The robot carries each to the handover pose (its home posture, where the
+person takes it) and looks again; with nothing at rest it keeps watching. An episode ends when every
+object has appeared and the table is clear, after ``n + 4`` attempts, or at ``MAX_EPISODE_S``.
+
+Measured: the share of the objects that appeared which were delivered.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from detector.tracking import WINDOW, Tracker
+from grasp.cell import OBJECT_FRICTION, TABLE_FRICTION, Cell, SimObject
+from grasp.clutter import footprint
+from grasp.perception import Seen, capture_stream
+from grasp.scenery import Scenery
+from grasp.camera import CellLighting
+from grasp.trials import (Attempt, Look, Recorder, attempt_pick, glossy, in_place, place_distractors, rest_poses,
+                          tipping_angle_deg)
+from synthgen.geometry import polygon_iou
+
+EPISODES = 4
+OBJECTS_PER_EPISODE = 10
+ARRIVAL_S = (2.0, 9.0)     # simulated seconds between two objects put down
+WATCH_HZ = 10.0            # frames a second while watching
+REST_PX = 2.0              # a track at rest moved less than this (px) over its window
+MAX_EPISODE_S = 400.0
+HAND_CLEARANCE = 0.15      # m: nobody puts an object down under the robot's hand
+SLIDE_SPEED = (0.8, 1.1)   # m/s
+MIN_SLIDE_TIPPING_DEG = 25.0  # only objects this steady are slid (a tall tube would tip over)
+
+
+def feed_seed(seed: int, episode: int) -> list[int]:
+    """The generator seed of feed episode ``episode`` of the run seeded ``seed``."""
+    return [seed, 2, episode]
+
+
+def feed_plan(objects: list[SimObject], seed: int, quick: bool) -> list[list[str]]:
+    """The objects of each episode, in the order they appear (drawn from the protocol's objects)."""
+    rng = np.random.default_rng([seed, 98])
+    names = [o.name for o in objects]
+    n_episodes, n_objects = (1, 2) if quick else (EPISODES, OBJECTS_PER_EPISODE)
+    return [[str(x) for x in rng.choice(names, size=n_objects, replace=n_objects > len(names))]
+            for _ in range(n_episodes)]
+
+
+@dataclass
+class Person:
+    """Who puts the objects down: the schedule of one episode, and what appeared where."""
+
+    objects: list[SimObject]
+    rng: np.random.Generator
+    slid: int                      # index of the object that is slid rather than put down
+    appeared: list[int] = field(default_factory=list)   # body ids, in order
+    failed: int = 0                # objects for which no free place was found
+
+    def put_down(self, cell: Cell, k: int) -> None:
+        obj = self.objects[k]
+        hand = cell.tcp_pose()[:2, 3]
+        taken = [footprint(p.obj.primitive, cell.object_pose(u)) for u, p in cell.placed.items()]
+        taken += [np.array(cell.client.getBasePositionAndOrientation(d)[0][:2]) + r * _circle()
+                  for d, r in ((d, cell.distractors[d].radius) for d in cell.distractors)]
+        options = rest_poses(obj.primitive, cell.gripper.stroke)
+        weights = np.array([w for _, w in options])
+        for _ in range(200):
+            T_rest = options[self.rng.choice(len(options), p=weights / weights.sum())][0]
+            yaw = self.rng.uniform(-np.pi, np.pi)
+            xy = np.array([0.5, 0.0]) + self.rng.uniform([-0.13, -0.22], [0.13, 0.22])
+            T = _posed(T_rest, yaw, xy)
+            if k == self.slid:  # pushed toward the centre from where friction stops it at xy
+                speed = self.rng.uniform(*SLIDE_SPEED)
+                direction = np.array([0.5, 0.0]) - xy
+                direction /= max(np.linalg.norm(direction), 1e-9)
+                stop = speed**2 / (2 * OBJECT_FRICTION * TABLE_FRICTION * 9.81)  # Bullet multiplies frictions
+                T = _posed(T_rest, yaw, xy - stop * direction)
+            poly = footprint(obj.primitive, T)
+            grown = poly + 0.03 * (poly - poly.mean(axis=0)) / np.linalg.norm(poly - poly.mean(axis=0), axis=1,
+                                                                               keepdims=True)
+            if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(polygon_iou(grown, t) > 0 for t in taken):
+                continue
+            if not in_place(cell, obj, _posed(T_rest, yaw, xy)):
+                continue
+            T[2, 3] += 0.002 if k == self.slid else self.rng.uniform(0.02, 0.05)
+            uid = cell.add_object(obj, T, glossy=glossy(obj, self.rng))
+            if k == self.slid:
+                cell.client.resetBaseVelocity(uid, [*(speed * direction), 0.0], [0.0, 0.0, 0.0])
+            self.appeared.append(uid)
+            return
+        self.failed += 1
+
+
+def _circle(n: int = 16) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([np.cos(a), np.sin(a)], 1)
+
+
+def _posed(T_rest: np.ndarray, yaw: float, xy) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:2, 3] = xy
+    return T @ T_rest
+
+
+class Watcher:
+    """The live stream and its tracker: frames at ``WATCH_HZ`` while the world goes on."""
+
+    def __init__(self, perception, depth_noise: str, rng: np.random.Generator):
+        self.perception, self.depth_noise, self.rng = perception, depth_noise, rng
+        self.tracker = Tracker()
+        self.depths: deque = deque(maxlen=WINDOW)
+        self.last_colour = None
+
+    def frame(self, cell: Cell) -> None:
+        """One frame: simulate to its time, capture it through the sensor, detect, track."""
+        cell.settle(1.0 / WATCH_HZ)
+        stream = capture_stream(cell, self.depth_noise, self.rng, n_frames=1, colour_frames=1)
+        labels = self.perception.detect_stream(cell, stream)[0]
+        self.tracked = self.tracker.update(labels)
+        self.depths.append(stream.depth_m[0])
+        self.last_colour = stream.colour_bgr[0]
+
+    def at_rest(self) -> list[Seen]:
+        """The faces of the tracks seen in the last frame that are at rest (see the module docstring)."""
+        by_id = {t.track_id: t for t in self.tracker.tracks}
+        out = []
+        for d in self.tracked:
+            track = by_id.get(d.track_id)
+            if track is None or len(track.boxes) < WINDOW:
+                continue
+            centres = np.array(track.boxes)[:, :2]
+            if np.max(np.linalg.norm(centres - d.rbox[:2], axis=1)) <= REST_PX:
+                out.append(Seen(d.shape, d.rbox, d.score, len(track.boxes)))
+        return out
+
+    def look(self, cell: Cell, max_s: float) -> Look | None:
+        """Watch until something is at rest (then its look) or ``max_s`` pass (None)."""
+        start = cell.sim_time
+        while cell.sim_time - start < max_s:
+            self.frame(cell)
+            seen = self.at_rest()
+            if seen and len(self.depths) == WINDOW:
+                return Look(self.last_colour, sorted(seen, key=lambda s: -s.score), tuple(self.depths))
+        return None
+
+
+def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, depth_noise: str, seed: int,
+             recorder: Recorder, scenery: Scenery | None = None) -> tuple[list[Attempt], dict]:
+    """Feed episode ``episode``: (attempts, {"appeared", "delivered", "not_placed"} counts)."""
+    rng = np.random.default_rng(feed_seed(seed, episode))
+    cell.table_texture_bgr = scenery.table_texture(rng) if scenery is not None else None
+    cell.reset()
+    cell.lighting = CellLighting.sample(rng)
+    if scenery is not None and scenery.distractors:
+        place_distractors(cell, scenery, rng)
+    steady = [k for k, o in enumerate(objects) if min(
+        tipping_angle_deg(o.primitive, T) for T, _ in rest_poses(o.primitive, cell.gripper.stroke))
+        >= MIN_SLIDE_TIPPING_DEG]
+    person = Person(objects, rng, int(rng.choice(steady)) if steady else -1)
+    t = cell.sim_time
+    for k in range(len(objects)):
+        cell.at(t, lambda c, k=k: person.put_down(c, k))
+        t += rng.uniform(*ARRIVAL_S)
+    last_arrival = t
+    watcher = Watcher(perception, depth_noise, rng)
+    attempts: list[Attempt] = []
+    start = cell.sim_time
+    while len(attempts) < len(objects) + 4 and cell.sim_time - start < MAX_EPISODE_S:
+        if not cell.placed and not cell.events:
+            break  # all appeared and all taken
+        look = watcher.look(cell, max_s=max(2.0, last_arrival - cell.sim_time + 2.0))
+        if look is None:
+            if not cell.events:
+                break  # everything has appeared; what is left never comes to rest in view
+            continue
+        attempts.append(attempt_pick(cell, perception, depth_noise, rng, recorder, "feed", episode, "feed",
+                                     len(attempts), look=look))
+        watcher.depths.clear()  # the arm moved through the view: watch afresh
+    slid = objects[person.slid].name if person.slid >= 0 else "-"
+    slid_uid = person.appeared[person.slid] if 0 <= person.slid < len(person.appeared) else None
+    return attempts, {"appeared": len(person.appeared), "delivered": sum(a.success for a in attempts),
+                      "not_placed": person.failed, "left_on_table": len(cell.placed), "slid_object": slid,
+                      "slid_delivered": slid_uid is not None and slid_uid not in cell.placed
+                      and any(a.success and a.object == slid for a in attempts)}

@@ -1,0 +1,149 @@
+"""Dense clutter and the realistic cell: packed, stacked and leaning layouts settled by pybullet, a planner
+that takes what is free first and keeps the fingers off touching neighbours, table photos and distractors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grasp import cell as cl
+from grasp.clutter import footprint
+from grasp.grasp_pose import HeightMap, grasp_room, locate_face, plan_grasp
+from grasp.perception import OraclePerception, Seen, capture_stream, oracle_labels
+from grasp.scenery import Scenery
+from grasp.trials import Recorder, attempt_pick, populate
+from synthgen.dataset.backgrounds import BackgroundSet
+from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
+
+REAL_BACKGROUNDS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "backgrounds-real"
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return [cl.primitive_object("can", "cylinder", (0.033, 0.10)),
+            cl.primitive_object("tin", "cylinder", (0.042, 0.05), (60, 160, 70)),
+            cl.primitive_object("big", "box", (0.16, 0.10, 0.06), (50, 60, 200)),
+            cl.primitive_object("small", "box", (0.12, 0.07, 0.04), (200, 160, 40))]
+
+
+def _contacts(cell, a, b) -> bool:
+    return bool(cell.client.getContactPoints(bodyA=a, bodyB=b))
+
+
+def test_dense_layouts_touch_stack_and_rest_in_view(cell, objects):
+    touching = stacked = 0
+    for seed in range(4):
+        uids = populate(cell, objects, np.random.default_rng([seed, 1, 0]), clutter=True)
+        poses = {u: cell.object_pose(u) for u in uids}
+        for u in uids:  # at rest, upright, the top face in the camera's image
+            assert np.linalg.norm(cell.client.getBaseVelocity(u)[0]) < 0.01
+            assert cl.top_face(cell.placed[u].obj.primitive, poses[u]) is not None
+        assert len(oracle_labels(cell, cell.capture())) >= 3  # at most one hidden under another
+        pairs = [(a, b) for i, a in enumerate(uids) for b in uids[i + 1:] if _contacts(cell, a, b)]
+        touching += bool(pairs)
+        small = uids[3]
+        stacked += poses[small][2, 3] > 0.05 and _contacts(cell, small, uids[2])  # the small box on the big one
+    assert touching >= 3 and stacked >= 1
+
+
+def _place(cell, obj, xy, yaw=0.0):
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+    T[:3, 3] = [*xy, 0.0]
+    return cell.add_object(obj, T)
+
+
+def test_planner_keeps_the_fingers_off_a_touching_taller_neighbour(cell):
+    low = cl.primitive_object("low", "box", (0.15, 0.07, 0.06), (40, 60, 200))
+    tall = cl.primitive_object("tall", "box", (0.15, 0.07, 0.11), (200, 60, 40))
+    cell.reset()
+    a = _place(cell, low, (0.50, 0.035))
+    b = _place(cell, tall, (0.50, -0.0355))  # long sides touching: y in [-0.071, 0] and [0, 0.07]
+    cell.settle(0.3)
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    labels = oracle_labels(cell, stream.truth)
+    heights = HeightMap.from_depth(cell.camera, stream.depth_m)
+    face = {u: locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 10), stream.depth_m) for u, lab in labels.items()}
+    # Closing across the low box puts a finger on the tall box's side: nowhere to go.
+    for yaw in (face[a].short_axis_yaw, face[a].short_axis_yaw + np.pi):
+        assert grasp_room(cell, face[a], heights.around(face[a]), yaw, face[a].width + 0.04)[1] < 0
+    # The tall box's finger on the low side stops above the low box's top, and still holds 2.5 cm of it.
+    plan = plan_grasp(cell, face[b], heights)
+    assert not isinstance(plan, str) and plan.clearance >= 0
+    assert 0.065 <= plan.T_world_tcp[2, 3] <= 0.11 - 0.015
+    first = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(1), Recorder(None), "clutter", 0,
+                         "box", 0)
+    assert first.success and first.object == "tall", first
+    second = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(2), Recorder(None), "clutter", 0,
+                          "box", 1)
+    assert second.success and second.object == "low", second
+
+
+@pytest.mark.skipif(not REAL_BACKGROUNDS.is_dir(), reason="../shared/data/backgrounds-real is not on this machine")
+def test_table_of_captured_photos_with_distractors(cell, objects):
+    populate(cell, objects[:1], np.random.default_rng([0, 5]), clutter=False)
+    plain = cell.capture()
+    plain_colour = plain.rgb[plain.body_id == cell.table].mean(axis=0)  # the old brown table
+    scenery = Scenery.make(REAL_BACKGROUNDS)
+    views, colours = [], []
+    for seed in (0, 1):
+        uids = populate(cell, objects[:2], np.random.default_rng([seed, 5]), clutter=False, scenery=scenery)
+        assert 1 <= len(cell.distractors) <= 3 and len(cell.placed) == 1
+        frame = cell.capture()
+        mat = frame.body_id == cell.mat
+        assert mat.mean() > 0.8  # the photo covers the view
+        colours.append(frame.rgb[mat].mean(axis=0))
+        assert np.abs(colours[-1] - plain_colour).max() > 10
+        labels = oracle_labels(cell, frame)
+        assert set(labels) == set(uids)  # distractors are never labelled
+        for d in cell.distractors:  # standing clear of the object
+            T = cell.object_pose(uids[0])
+            own = footprint(cell.placed[uids[0]].obj.primitive, T)
+            assert np.min(np.linalg.norm(own - cell.client.getBasePositionAndOrientation(d)[0][:2], axis=1)) > 0.02
+        views.append(frame.rgb)
+    assert np.abs(views[0].astype(int) - views[1]).mean() > 10 and np.abs(colours[0] - colours[1]).max() > 10
+    assert BackgroundSet.scan(REAL_BACKGROUNDS).paths  # the photos the table was drawn from
+
+
+def test_a_slid_object_is_tracked_and_counted_at_rest_only_once_it_stops(cell):
+    from grasp.feed import Watcher
+    from grasp.perception import face_outline_px
+
+    box = cl.primitive_object("slider", "box", (0.12, 0.07, 0.05), (200, 60, 40))
+    cell.reset()
+    uid = _place(cell, box, (0.42, -0.15))
+    cell.client.resetBaseVelocity(uid, [0.35, 0.9, 0.0], [0, 0, 0])  # pushed across the table
+    watcher = Watcher(OraclePerception(), "zed", np.random.default_rng(3))
+    moving, ids = [], set()
+    for _ in range(30):
+        watcher.frame(cell)
+        speed = np.linalg.norm(cell.client.getBaseVelocity(uid)[0])
+        ids |= {t.track_id for t in watcher.tracked}
+        moving.append((speed, watcher.at_rest()))
+    assert moving[0][0] > 0.3 and not moving[0][1]           # it moves: nothing to grasp yet
+    assert all(not seen for speed, seen in moving if speed > 0.02)
+    (seen,) = moving[-1][1]                                   # at rest: one face, where it stopped
+    truth = face_outline_px(cell, cl.top_face(box.primitive, cell.object_pose(uid)), cell.object_pose(uid))[1]
+    assert np.linalg.norm(seen.rbox[:2] - truth[:2]) < 2.0 and len(ids) <= 2
+
+
+def test_a_leaning_box_top_is_refit_on_its_tilted_plane(cell):
+    from scipy.spatial.transform import Rotation
+
+    from synthgen.geometry import angle_diff_deg
+
+    box = cl.primitive_object("leaner", "box", (0.15, 0.07, 0.05), (40, 160, 90))
+    cell.reset()
+    T = np.eye(4)  # long axis along world y, tilted 18 deg about x (its short axis): one end up
+    T[:3, :3] = Rotation.from_euler("zx", [90.0, 18.0], degrees=True).as_matrix()
+    T[:3, 3] = [0.50, 0.0, 0.03]
+    uid = cell.add_object(box, T)  # posed, not simulated: the capture sees it as placed
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    (label,) = oracle_labels(cell, stream.truth).values()
+    face = locate_face(cell.camera, Seen("rectangle", label.rbox, 1.0, 10), stream.depth_m)
+    assert abs(angle_diff_deg(np.degrees(face.short_axis_yaw), 0.0)) < 3.0  # across the 7 cm side, not along
+    assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15 * np.cos(np.radians(18))) < 8e-3
+    top = cell.object_pose(uid)[:3, :3] @ [0, 0, 0.05] + cell.object_pose(uid)[:3, 3]
+    assert np.linalg.norm(face.centre_world[:2] - top[:2]) < 4e-3
