@@ -25,7 +25,7 @@ from synthgen import atomic
 from synthgen.errors import UserError
 from synthgen.progress import progress
 
-PROTOCOL_VERSION = 3  # 2: dense clutter, table photos and distractors, tuned thresholds; 3: tilted tops, slide
+PROTOCOL_VERSION = 4  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit
 DEFAULT_WEIGHTS = Path("runs/train/best.pt")
 
 

@@ -4,8 +4,8 @@ An episode starts with an empty table (its scenery and distractors) and ``n`` ob
 at a time at random moments (``ARRIVAL_S`` apart, in simulated time), each where a person would put it:
 somewhere free in the work area, not under the robot's hand, dropped from a few centimetres with a
 random yaw -- whatever the robot is doing then (:meth:`grasp.cell.Cell.at`). One of them is slid
-instead: pushed across the table toward the work area's centre at 0.8-1.1 m/s, from 7-13 cm out, so
-that friction stops it about where a placed object would have stood.
+instead: pushed across the table toward the work area's centre at 0.6-0.9 m/s, from 4-9 cm out, along a
+free path, so that friction stops it about where a placed object would have stood.
 
 The robot watches the live stream: frames at ``WATCH_HZ``, each detected (or labelled, for the oracle) and
 fed to the online tracker of :mod:`detector.tracking`, whose 10-frame median is the paper's median. A
@@ -42,8 +42,9 @@ WATCH_HZ = 10.0            # frames a second while watching
 REST_PX = 2.0              # a track at rest moved less than this (px) over its window
 MAX_EPISODE_S = 400.0
 HAND_CLEARANCE = 0.15      # m: nobody puts an object down under the robot's hand
-SLIDE_SPEED = (0.8, 1.1)   # m/s
+SLIDE_SPEED = (0.6, 0.9)   # m/s
 MIN_SLIDE_TIPPING_DEG = 25.0  # only objects this steady are slid (a tall tube would tip over)
+PUSH_AFTER_S = 0.3         # the slid object is pushed this long after it is set down
 
 
 def feed_seed(seed: int, episode: int) -> list[int]:
@@ -89,20 +90,28 @@ class Person:
                 direction /= max(np.linalg.norm(direction), 1e-9)
                 stop = speed**2 / (2 * OBJECT_FRICTION * TABLE_FRICTION * 9.81)  # Bullet multiplies frictions
                 T = _posed(T_rest, yaw, xy - stop * direction)
-            poly = footprint(obj.primitive, T)
-            grown = poly + 0.03 * (poly - poly.mean(axis=0)) / np.linalg.norm(poly - poly.mean(axis=0), axis=1,
-                                                                               keepdims=True)
-            if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(polygon_iou(grown, t) > 0 for t in taken):
+            path = [T] if k != self.slid else [_posed(T_rest, yaw, xy - f * stop * direction)
+                                                 for f in np.linspace(0.0, 1.0, 8)]  # the slide's way, clear too
+            if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(
+                    polygon_iou(_grown(footprint(obj.primitive, P), 0.03), t) > 0 for P in path for t in taken):
                 continue
             if not in_place(cell, obj, _posed(T_rest, yaw, xy)):
                 continue
             T[2, 3] += 0.002 if k == self.slid else self.rng.uniform(0.02, 0.05)
             uid = cell.add_object(obj, T, glossy=glossy(obj, self.rng))
-            if k == self.slid:
-                cell.client.resetBaseVelocity(uid, [*(speed * direction), 0.0], [0.0, 0.0, 0.0])
+            if k == self.slid:  # set down first: pushed in mid-drop, the landing's friction would tip it
+                push = [*(speed * direction), 0.0]
+                cell.at(cell.sim_time + PUSH_AFTER_S,
+                        lambda c: c.client.resetBaseVelocity(uid, push, [0.0, 0.0, 0.0]) if uid in c.placed else None)
             self.appeared.append(uid)
             return
         self.failed += 1
+
+
+def _grown(convex: np.ndarray, margin: float) -> np.ndarray:
+    """A convex outline moved ``margin`` out from its centre at every vertex."""
+    out = convex - convex.mean(axis=0)
+    return convex + margin * out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
 
 
 def _circle(n: int = 16) -> np.ndarray:

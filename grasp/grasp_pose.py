@@ -50,8 +50,10 @@ WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above th
 PLANE_TOLERANCE = 0.006   # m: a pixel is on the top plane when its deprojected height is this close to it
 MIN_PLANE_PIXELS = 40     # fewer top-plane pixels than this: keep the detector's outline
 MAX_REFIT_GROWTH = 4.0    # a refit face larger than this times the detected one leaked: keep the detection
+MIN_REFIT_SHARE = 0.5     # ... one smaller than this share of it is a fragment between holes (a glossy top)
 MIN_TOP_HEIGHT = 0.01     # m: a "face" this close to the table is the table, not an object
-MAX_TOP_TILT_DEG = 30.0   # a fitted top plane tilted further is noise: keep the level one
+MIN_TOP_TILT_DEG = 4.0    # a fitted top plane tilted less is level, up to depth noise
+MAX_TOP_TILT_DEG = 30.0   # ... and one tilted further is not one plane: keep the level one
 
 
 @dataclass(frozen=True)
@@ -114,31 +116,39 @@ def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
     return None
 
 
-def top_plane_normal(pts_world: np.ndarray, centre: np.ndarray, top_z: float) -> np.ndarray:
-    """The unit normal (up) of the plane fitted to the points near the face's centre (those of ``centre``
-    within ``PLANE_TOLERANCE`` of ``top_z``); straight up when too few. A leaning box's top is tilted."""
-    near = pts_world[centre & (np.abs(pts_world[:, 2] - top_z) < 3 * PLANE_TOLERANCE)]
-    if len(near) < 10:
-        return np.array([0.0, 0.0, 1.0])
-    _, _, vt = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)
-    n = vt[2] if vt[2, 2] > 0 else -vt[2]
-    return n if n[2] > np.cos(np.radians(MAX_TOP_TILT_DEG)) else np.array([0.0, 0.0, 1.0])
+def top_plane_normal(pts_world: np.ndarray, inside: np.ndarray, top_z: float) -> np.ndarray:
+    """The unit normal (up) of the plane through the face: fitted to the points ``inside`` the seen face
+    that lie near ``top_z``, refit on those within ``PLANE_TOLERANCE`` of the first fit. Straight up when
+    too few points, when the fit tilts less than ``MIN_TOP_TILT_DEG`` (depth noise, not a tilt) or more
+    than ``MAX_TOP_TILT_DEG`` (not one plane). A box leaning on a neighbour has a tilted top."""
+    up = np.array([0.0, 0.0, 1.0])
+    near = pts_world[inside & (np.abs(pts_world[:, 2] - top_z) < 3 * PLANE_TOLERANCE)]
+    for _ in range(2):
+        if len(near) < MIN_PLANE_PIXELS:
+            return up
+        centre = np.median(near, axis=0)
+        _, _, vt = np.linalg.svd(near - centre, full_matrices=False)
+        n = vt[2] if vt[2, 2] > 0 else -vt[2]
+        near = near[np.abs((near - centre) @ n) < PLANE_TOLERANCE]
+    tilt = np.degrees(np.arccos(min(1.0, n[2])))
+    return n if MIN_TOP_TILT_DEG <= tilt <= MAX_TOP_TILT_DEG else up
 
 
 def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], top_z: float,
                    detected_xy: np.ndarray) -> np.ndarray | None:
     """The top face's outline (4, 2) in world xy refit from depth, or None when depth cannot tell.
 
-    What: the per-pixel median depth of the frames is deprojected; a plane is fitted to the points about
-    the face's centre (:func:`top_plane_normal`: level for a box on the table, tilted for one leaning on
+    What: the per-pixel median depth of the frames is deprojected; a plane is fitted to the points of
+    the seen face (:func:`top_plane_normal`: level for a box on the table, tilted for one leaning on
     a neighbour); the pixels within ``PLANE_TOLERANCE`` of it and connected to the centre pixel are the
     top face; their rays cut that plane, and the minimum-area rectangle of those points seen from above
     (grown by one pixel's footprint, as pixel centres stop half a pixel short of each edge) is the face.
     Why: the detector's rectangle angle is off by 13-21 degrees on average and its box may cover only
     part of a large face; a wrong yaw or size makes the fingers close on a corner or miss. The depth
     shows the flat top whole, as a real pipeline would segment it. ``None`` (keep the detection)
-    when fewer than ``MIN_PLANE_PIXELS`` are found or the segment is ``MAX_REFIT_GROWTH`` times the
-    detected face (it leaked into something of the same height).
+    when fewer than ``MIN_PLANE_PIXELS`` are found, when the segment is ``MAX_REFIT_GROWTH`` times the
+    detected face (it leaked into something of the same height), or less than ``MIN_REFIT_SHARE`` of it
+    (a fragment between the holes of a glossy top).
     """
     stack = np.stack(depths).astype(np.float64)
     stack[stack <= 0] = np.nan
@@ -149,8 +159,10 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     v, u = np.nonzero(np.isfinite(depth))
     uv = np.stack([u, v], axis=1).astype(np.float64)
     pts = deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u])
-    normal = top_plane_normal(pts, (u - seen.rbox[0]) ** 2 + (v - seen.rbox[1]) ** 2
-                              <= max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2) ** 2, top_z)
+    core = np.zeros((H, W), np.uint8)  # the seen face shrunk to 70 % about its centre: its own pixels
+    outline = seen.rbox[:2] + 0.7 * (face_polygon_px(seen) - seen.rbox[:2])
+    cv2.fillPoly(core, [np.round(outline * 4).astype(np.int32)], 1, shift=2)
+    normal = top_plane_normal(pts, core[v, u] > 0, top_z)
     centre_world = ray_plane_points(camera.K, camera.T_world_cam, seen.rbox[None, :2], top_z)[0]
     plane_z = float(centre_world @ normal / normal[2])  # the plane through the centre, at x = y = 0
     on_plane = np.zeros((H, W), np.uint8)
@@ -170,7 +182,8 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     (cx, cy), (w, h), angle = cv2.minAreaRect(pts_xy.astype(np.float32))
     pixel_m = np.sqrt(polygon_area(detected_xy) / max(1.0, polygon_area(face_polygon_px(seen))))
     rbox = np.array([cx, cy, w + pixel_m, h + pixel_m, angle], float)
-    if rbox[2] * rbox[3] > MAX_REFIT_GROWTH * polygon_area(detected_xy):
+    detected_area = polygon_area(detected_xy)
+    if not MIN_REFIT_SHARE * detected_area <= rbox[2] * rbox[3] <= MAX_REFIT_GROWTH * detected_area:
         return None
     return rbox_to_polygon(rbox)
 
