@@ -275,7 +275,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "processes": world}
-    summary = history[-1] if history else {}
+    summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
         t0 = time.perf_counter()
@@ -340,5 +340,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         best = max(best, score)
         plan.end_s = time.perf_counter() - t_end
         summary = row
+    if state is not None and state["schedule"]["total"] != plan.total:  # the clock ended it before an epoch
+        state["schedule"] = plan.state(started, spent_s)  # so that a resumed run knows it is done
+        save_checkpoint(last, state)
     ddp.finish()
     return summary
