@@ -38,17 +38,22 @@ test: setup
 bench: setup
 	$(BIN)/python -m bench
 
-## Train the cpu detector on datasets/demo (rendered first when missing), then evaluate it beside the
-## classical baseline on the test split. Checkpoints: runs/train/best.pt and last.pt; re-running resumes,
-## with the budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured recipe
-## (--lr 1e-2, --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of wall-clock
-## time to which the schedule, warm-up and decay are fitted (a 3,000-image dataset also fits in 45 minutes).
+## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds
+## (rendered first, or resumed; a fresh 3,000-image render takes a few minutes, and more images generalise better
+## than more epochs of the 300 of datasets/demo), then evaluate it beside the classical baseline on its test
+## split (its own renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the
+## budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured recipe (--lr 1e-2,
+## --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of wall-clock time to which the
+## schedule, warm-up and decay are fitted.
+TRAIN_IMAGES ?= 3000
 train: setup
-	@test -f datasets/demo/annotations/instances_train.json || $(MAKE) dataset
-	$(BIN)/synthgen train --data datasets/demo --preset cpu --out runs/train --resume
-	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/demo --split test --out runs/eval
+	$(BIN)/synthgen meshes demo --if-empty
+	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
+	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/train -n $(TRAIN_IMAGES) --seed 0 --workers $(WORKERS)
+	$(BIN)/synthgen train --data datasets/train --preset cpu --out runs/train --resume
+	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/train --split test --out runs/eval
 
-## The peer: Ultralytics YOLOv8n-OBB trained from scratch on the YOLO-OBB export of datasets/demo for the same
+## The peer: Ultralytics YOLOv8n-OBB trained from scratch on the YOLO-OBB export of datasets/train for the same
 ## wall-clock budget, threads and data workers as the cpu detector, both scored by synthgen's rotated mAP on the
 ## held-out split of `make bench`; writes runs/bench/peer.json, the peer's weights in runs/bench/peer/. The peer
 ## lives in its own virtual environment (its torchvision does not import beside the project's torch; ~5.5 GB),
@@ -60,8 +65,8 @@ $(PEER_VENV)/.installed:
 	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics click tqdm
 	@touch $@
 bench-peer: setup $(PEER_VENV)/.installed
-	@test -f datasets/demo/annotations/instances_train.json || $(MAKE) dataset
-	$(BIN)/python -m bench.peer --data datasets/demo --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
+	@test -f datasets/train/annotations/instances_train.json || $(MAKE) train
+	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
 ## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never

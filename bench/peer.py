@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
     from detector.train import parse_duration
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "demo")
+    parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "train")
     parser.add_argument("--budget", default="40m")
     parser.add_argument("--peer-python", type=Path, default=ROOT / ".peer-venv" / "bin" / "python")
     parser.add_argument("--heldout", type=Path, default=None)

@@ -11,9 +11,11 @@ the batch-norm statistics.
 
 How long: ``budget`` seconds of wall-clock time (the default, :data:`DEFAULT_BUDGET_S`), or ``epochs``,
 which wins when given. A budget run times its first steps (:data:`PROBE_STEPS`), sets its number of
-iterations to what fits the budget, and re-plans at every epoch's end -- then counting the validation's
-time too -- until the rate decays, so warm-up (at most :data:`WARMUP_SHARE` of the iterations) and decay
-fall where the budget puts them. It stops early, keeping its checkpoints, if the clock runs out first
+iterations to what fits the budget, and re-plans after every step from its recent pace (the last
+:data:`PACE_STEPS`) and at every epoch's end -- then counting the validation's time too -- until the rate
+decays, so warm-up (at most :data:`WARMUP_SHARE` of the iterations) and decay fall where the budget puts
+them even when the machine's load changes (a plan fixed from the first steps, timed while other work ran,
+once decayed the rate a third of the way into the budget). It stops early, keeping its checkpoints, if the clock runs out first
 (the final validation included). The clock counts everything ``train`` does, set-up included; a resumed
 run has the budget's remaining time (the checkpoint records the seconds spent). A budget run's length
 depends on the machine's speed, so only an ``epochs`` run is reproducible to the bit.
@@ -61,6 +63,7 @@ from synthgen.progress import progress
 
 DEFAULT_BUDGET_S = 40 * 60  # the cpu preset on 3,000 images finishes within 45 minutes on 2 cores
 PROBE_STEPS = 10  # a budget run sets its length once it has timed this many steps
+PACE_STEPS = 50  # ... and re-plans from the mean time of this many latest steps
 WARMUP_SHARE = 0.15  # a budget run's burn-in takes at most this share of its iterations
 
 LOG_FIELDS = ("epoch", "iterations", "lr", "loss", "centre", "size", "angle", "obj", "noobj", "cls",
@@ -87,7 +90,7 @@ class Plan:
     """A run's length in iterations and, for a budget run, its clock (module docstring).
 
     ``total`` is fixed for an epochs run; a budget run has none until it has timed :data:`PROBE_STEPS`
-    steps, and re-plans at each epoch's end until its rate decays. Under torchrun process 0's clock
+    steps, and re-plans after each step and at each epoch's end until its rate decays. Under torchrun process 0's clock
     decides for all (:meth:`go_on`).
     """
 
@@ -106,9 +109,9 @@ class Plan:
         return learning_rate(iteration, self.total, lr, burn_in)
 
     def timed(self, seconds: float, done: int, steps_per_epoch: int) -> None:
-        """Record a step's wall time; a budget run sets its length once it has timed enough."""
+        """Record a step's wall time; a budget run (re-)plans its length once it has timed enough."""
         self.step_s.append(seconds)
-        if self.total is None and len(self.step_s) >= PROBE_STEPS:
+        if len(self.step_s) >= PROBE_STEPS:
             self.replan(done, steps_per_epoch)
 
     def replan(self, done: int, steps_per_epoch: int) -> None:
@@ -116,13 +119,13 @@ class Plan:
         rate has not decayed yet (so a re-plan never brings the full rate back)."""
         if self.budget_s is None or not self.step_s or (self.total is not None and done >= (2 * self.total) // 3):
             return
-        step = float(np.mean(self.step_s))
+        step = float(np.mean(self.step_s[-PACE_STEPS:]))
         left = self.deadline - time.perf_counter() - self.end_s  # the final epoch's end must fit too
         self.total = done + max(0, int(left / (step + self.end_s / steps_per_epoch)))
 
     def late(self, done: int) -> None:
         """End the run at ``done`` when no further step and epoch's end fit in the time left."""
-        step = float(np.mean(self.step_s)) if self.step_s else 0.0
+        step = float(np.mean(self.step_s[-PACE_STEPS:])) if self.step_s else 0.0
         if time.perf_counter() + step + self.end_s > self.deadline:
             self.total = done
 
@@ -137,7 +140,7 @@ class Plan:
     def state(self, started: float, spent_s: float) -> dict:
         """What a resumed run needs to keep its budget (and, in time, to know it is done)."""
         return {"budget_s": self.budget_s, "total": self.total, "spent_s": spent_s + time.perf_counter() - started,
-                "step_s": float(np.mean(self.step_s)) if self.step_s else None, "end_s": self.end_s}
+                "step_s": float(np.mean(self.step_s[-PACE_STEPS:])) if self.step_s else None, "end_s": self.end_s}
 
 
 def save_checkpoint(path: Path, state: dict) -> None:

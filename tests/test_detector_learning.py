@@ -262,6 +262,23 @@ def test_budget_run_stops_on_time_and_a_resumed_one_has_the_time_left(tmp_path, 
     assert load_checkpoint(tmp_path / "run" / "last.pt")["history"] == history
 
 
+def test_a_budget_plan_follows_the_pace_when_the_first_steps_were_slow():
+    """Ten probe steps at 5 s (the machine busy), then 0.5 s steps: the plan grows with the pace instead of
+    decaying the rate on the probe's estimate (30 steps in 100 s)."""
+    import time
+
+    from detector.train import Plan
+
+    plan = Plan(None, budget_s=100.0, spent_s=0.0, burn_in=0, started=time.perf_counter())
+    for done in range(1, 11):
+        plan.timed(5.0, done, steps_per_epoch=1000)
+    assert 25 <= plan.total <= 30
+    for done in range(11, 71):
+        plan.timed(0.5, done, steps_per_epoch=1000)
+    assert plan.total > 200 and plan.rate(70, 1e-2) == 1e-2  # not decayed at 70 steps of ~230
+    assert plan.rate(plan.total - 1, 1e-2) == pytest.approx(1e-3)
+
+
 def test_two_processes_under_torchrun_write_the_same_kind_of_checkpoint(tmp_path):
     import os
     import subprocess

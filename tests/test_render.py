@@ -10,7 +10,8 @@ from PIL import Image
 
 from synthgen.errors import UserError
 from synthgen.geometry import project_points
-from synthgen.render.appearance import FIXED_APPEARANCE, procedural_colours, rotate_hue, sample_appearance, styled_mesh
+from synthgen.render.appearance import (FIXED_APPEARANCE, procedural_colours, procedural_texture_seed, rotate_hue,
+                                       sample_appearance, styled_mesh)
 from synthgen.render.camera import CAMERA_PRESETS, make_camera
 from synthgen.render.lighting import FIXED_LIGHTING, colour_temperature_rgb, sample_lighting
 from synthgen.render.renderer import Renderer, RenderAsset, prepare_asset
@@ -148,7 +149,10 @@ def test_hue_rotation_turns_the_rendered_colours_and_styling_adds_only_procedura
     np.testing.assert_array_equal(rotate_hue(red, 2 * math.pi / 3)[0, :3] // 8, [0, 255 // 8, 0])
     assert rotate_hue(red, 1.0)[0, 3] == 128
     mesh = _can()
-    assert styled_mesh(mesh, None, "missing") is mesh and styled_mesh(mesh, 5, "ok") is mesh
+    assert styled_mesh(mesh, None) is mesh and styled_mesh(mesh, 5) is not mesh
+    assert procedural_texture_seed(Appearance(texture_seed=5), "ok") is None
+    assert procedural_texture_seed(Appearance(texture_seed=5), "missing") == 5
+    assert procedural_texture_seed(Appearance(texture_seed=5, retextured=True), "ok") == 5
     # A red textured quad (glTF, as loaded from the library's mesh.glb) under white ambient light renders
     # green when its hue is turned by a third of a turn; the mesh itself keeps its texture.
     quad = trimesh.Trimesh(vertices=[[-.1, -.1, 0], [.1, -.1, 0], [.1, .1, 0], [-.1, .1, 0]],
@@ -164,6 +168,21 @@ def test_hue_rotation_turns_the_rendered_colours_and_styling_adds_only_procedura
     (r0, g0, _, a0), (r1, g1, _, _) = (f.astype(int) for f in frames[:2])
     assert a0 == 255 and r0 > 100 and g0 < 20 and g1 > 100 and r1 < 20
     np.testing.assert_array_equal(frames[0], frames[2])
+    # Retextured (texture randomisation), the red quad shows the procedural pattern, not its own red.
+    retextured = renderer.render(_scene(camera, [ObjectPose("quad", np.eye(4), Appearance(texture_seed=5, retextured=True))],
+                                        AMBIENT_WHITE), {"quad": asset}).rgba
+    inside = retextured[..., 3] == 255
+    assert inside.sum() > 500 and not (retextured[inside, :3] == frames[0][:3]).all(axis=1).all()
+    assert len(np.unique(retextured[inside, :3] // 16, axis=0)) > 5
+    np.testing.assert_array_equal(retextured[..., :3][inside],
+                                  renderer.render(_scene(camera, [ObjectPose("quad", np.eye(4), Appearance(
+                                      texture_seed=5, retextured=True))], AMBIENT_WHITE), {"quad": asset}).rgba[..., :3][inside])
+
+
+def test_sampled_appearance_retextures_half_the_renders_only_when_asked():
+    drawn = [sample_appearance(np.random.default_rng([3, i]), retextured=True).retextured for i in range(400)]
+    assert 0.4 < np.mean(drawn) < 0.6
+    assert not any(sample_appearance(np.random.default_rng([3, i])).retextured for i in range(50))
 
 
 def test_lighting_sampling():

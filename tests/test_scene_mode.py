@@ -21,6 +21,7 @@ from synthgen.dataset.backgrounds import demo_backgrounds
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.scene_mode import SUPERSAMPLE, SceneImageMaker, SceneItem, scene_labels
 from synthgen.dataset.sheet import show
+from synthgen.dataset.validate import validate
 from synthgen.geometry import project_points
 from synthgen.meshes.canonical import stable_poses
 from synthgen.render.camera import make_camera
@@ -176,7 +177,8 @@ def test_shadows_darken_the_photo_under_objects_and_nowhere_far(tmp_path):
     cv2.imwrite(str(photos / "grey.png"), np.full((240, 320, 3), 150, np.uint8))
     config = RenderConfig(meshes=library, backgrounds=photos, out=tmp_path / "out", mode="scene", camera="custom",
                           width=320, height=240, fx=300.0, distance="0.6:0.6", elevation="80:90",
-                          objects_per_image=(1, 1), augment=False, appearance="fixed", image_format="png")
+                          objects_per_image=(1, 1), augment=False, appearance="fixed", image_format="png",
+                          split=(1, 0, 0))  # one photo: one split
     maker = SceneImageMaker(config)
     light = Light((0.5, 0.5, -math.sqrt(0.5)), (1.0, 1.0, 1.0), 3.0)
     scene_mode.sample_lighting, original = (lambda rng: Lighting((light,), (0.3, 0.3, 0.3))), scene_mode.sample_lighting
@@ -216,6 +218,10 @@ def test_same_seed_same_bytes_for_1_and_2_workers_and_resume(inputs, tmp_path):
     assert summary["config"]["mode"] == "scene"
     doc = json.loads((one / "annotations" / "instances_train.json").read_text())
     assert doc["annotations"], "scene-mode images carry labels"
+    used = {split: {im["background"] for im in json.loads((one / "annotations" / f"instances_{split}.json")
+                                                          .read_text())["images"]} for split in ("train", "val", "test")}
+    assert all(used.values()) and not (used["train"] & (used["val"] | used["test"]))  # each split its own photos
+    assert validate(one).problems == []
     record = json.loads((one / "records" / "000000.json").read_text())
     K = np.array(record["scene"]["camera"]["K"])
     assert record["camera"] == {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
@@ -240,7 +246,7 @@ def test_a_photo_with_camera_and_depth_puts_the_objects_on_its_table(inputs, tmp
     photo = photos / "table.png"
     cv2.imwrite(str(photo), np.full((240, 320, 3), 120, np.uint8))
     write_sidecars(photo, Camera(K, 320, 240, T_world_cam), depth, table_is_world=False)
-    config = _config(inputs, tmp_path / "out", backgrounds=photos, width=160, height=120, fx=100.0)
+    config = _config(inputs, tmp_path / "out", backgrounds=photos, width=160, height=120, fx=100.0, split=(1, 0, 0))
     maker = SceneImageMaker(config)
     for index in range(3):
         _, _, scene, _ = maker.compose(index)
@@ -278,7 +284,7 @@ def test_capture_sim_views_give_camera_table_and_light(inputs, tmp_path):
 
     capture_sim(tmp_path / "sim", n=1, seed=2)
     record = json.loads((tmp_path / "sim" / "sim-cell-000.camera.json").read_text())
-    maker = SceneImageMaker(_config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim"))
+    maker = SceneImageMaker(_config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim", split=(1, 0, 0)))
     _, _, scene, _ = maker.compose(0)
     cell = default_camera()
     np.testing.assert_allclose(scene.camera.T_world_cam, cell.T_world_cam)
@@ -306,7 +312,8 @@ def test_extra_unlabelled_objects_settle_render_and_get_no_label(inputs, tmp_pat
         def extra_items(self, rng):
             return [extra]
 
-    maker = WithBlob(_config(inputs, tmp_path / "out", objects_per_image=(1, 1), augment=False, image_format="png"))
+    maker = WithBlob(_config(inputs, tmp_path / "out", objects_per_image=(1, 1), augment=False, image_format="png",
+                             elevation="60:90"))  # from above: the blob's lit top, not its shaded side, fills its mask
     image, labels, scene, _ = maker.compose(0)
     assert [o.labelled for o in scene.objects] == [True, False]
     assert {label.object for label in labels} <= {"can", "box"}

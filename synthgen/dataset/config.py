@@ -17,7 +17,7 @@ from synthgen.render.viewpoints import ViewSpec, parse_range
 
 BLENDS = ("none", "feather", "poisson", "motion", "mix")
 #: Effects of the renders themselves that ``--realism`` can name besides the camera's (augment.CAMERA_EFFECTS).
-MATERIAL_EFFECTS = ("gloss", "dents")
+MATERIAL_EFFECTS = ("gloss", "dents", "textures")
 IMAGE_FORMATS = ("jpg", "png")
 MODES = ("paste", "scene")
 PLAIN_PHOTO = ("backdrop", "texture")
@@ -75,7 +75,7 @@ class RenderConfig:
     height: int | None = None
     fx: float | None = None
     fy: float | None = None
-    elevation: str = "30:90"
+    elevation: str = "20:90"
     distance: str = "0.4:1.2"
     roll: str = "-180:180"
     objects_per_image: tuple[int, int] = (1, 6)

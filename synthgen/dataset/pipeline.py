@@ -105,7 +105,8 @@ def view_bank(config: RenderConfig, entry: LibraryEntry, split: str) -> list[Ban
         lighting = sample_lighting(rng)
         appearance = FIXED_APPEARANCE if config.appearance == "fixed" else sample_appearance(
             rng, coated="gloss" in config.realism_effects,
-            dented="dents" in config.realism_effects and entry.primitive.kind == "box")
+            dented="dents" in config.realism_effects and entry.primitive.kind == "box",
+            retextured="textures" in config.realism_effects)
         pose = 0 if rng.random() < 0.5 else sample_stable_pose(entry.primitive, rng)
         bank.append(BankEntry(viewpoint, lighting, appearance, pose))
     return bank
@@ -200,11 +201,7 @@ class ImageMaker:
                                 f"{camera.height} image: allow distances up to {focal * across_m / side:.2f} m or "
                                 "more, or use a wider camera")
         backgrounds = BackgroundSet.scan(config.backgrounds)
-        if config.mode == "scene":  # scene mode draws from every background in every split (not split yet)
-            split_backgrounds = {name: tuple(range(len(backgrounds.paths))) for name in config.split_ranges}
-        else:
-            split_backgrounds = backgrounds.split({name: len(r) for name, r in config.split_ranges.items()},
-                                                  config.seed)
+        split_backgrounds = backgrounds.split({name: len(r) for name, r in config.split_ranges.items()}, config.seed)
         small = backgrounds.smaller_than((camera.width, camera.height))
         if small and not quiet:
             warn(f"{len(small)} of {len(backgrounds.paths)} backgrounds are smaller than the {camera.width}x"

@@ -79,8 +79,10 @@ class SceneItem:
 
 
 def texture_bank(config: RenderConfig, entry: LibraryEntry) -> list[int | None]:
-    """Procedural texture seeds of an object whose scan lost its texture (``[None]`` for the others)."""
-    if config.appearance == "fixed" or entry.primitive.texture != "missing":
+    """Procedural texture seeds of an object whose scan lost its texture, or of any object under
+    ``--realism textures`` (``[None]`` for the others)."""
+    if config.appearance == "fixed" or (entry.primitive.texture != "missing"
+                                        and "textures" not in config.realism_effects):
         return [None]
     rng = np.random.default_rng([config.seed, _name_seed(entry.name), 0x5CE7E])
     return [int(rng.integers(0, 2**31 - 1)) for _ in range(TEXTURE_BANK)]
@@ -239,8 +241,9 @@ class SceneImageMaker:
             if cfg.appearance == "fixed":
                 appearance, hue = FIXED_APPEARANCE, 0.0
             else:
-                drawn = sample_appearance(rng)
-                appearance, hue = Appearance(gloss=drawn.gloss, texture_seed=texture), drawn.hue_shift
+                drawn = sample_appearance(rng, retextured="textures" in cfg.realism_effects)
+                appearance = Appearance(gloss=drawn.gloss, texture_seed=texture, retextured=drawn.retextured)
+                hue = drawn.hue_shift
             out.append(SceneItem(self.asset(name), primitive, appearance, hue, resting_pose(primitive, pose)))
         return out
 
@@ -308,11 +311,16 @@ class SceneImageMaker:
 
     # ------------------------------------------------------------------------------------------ scene
 
+    def _background(self, index: int, rng: np.random.Generator) -> int:
+        """The background photo of image ``index``, drawn first from its generator among its split's own."""
+        among = self.inputs.split_backgrounds[self.config.split_of(index)]
+        return among[int(rng.integers(len(among)))]
+
     def scene(self, index: int) -> tuple[Scene, Backdrop, list[SceneItem], float, np.random.Generator]:
         """Image ``index``'s settled scene, its backdrop, items, light size and the generator drawn so far."""
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, index])
-        background = int(rng.integers(len(self.inputs.backgrounds.paths)))
+        background = self._background(index, rng)
         items = self.items(rng) + self.extra_items(rng)
         bodies = [self.body(item.asset) for item in items]
         poses = settle(bodies, drop_poses(bodies, [item.resting for item in items], rng))
@@ -375,14 +383,16 @@ class SceneImageMaker:
         """Image ``index``: its file bytes and its label record (COCO fields, ids to be given)."""
         cfg = self.config
         image, labels, scene, rng = self.compose(index)
-        if cfg.augment:
-            image = photometric(image, rng)
-        data = encode(image, cfg.image_format, cfg.augment, rng)
+        if cfg.camera_effects:
+            image = photometric(image, rng, cfg.camera_effects)
+        data = encode(image, cfg.image_format, "jpeg" in cfg.camera_effects, rng)
         camera = scene.camera
         annotations = [a for a in (coco.annotation(label, camera.width, camera.height) for label in labels)
                        if a is not None]
         record = {"id": index + 1, "split": cfg.split_of(index), "file_name": f"{index:06d}.{cfg.image_format}",
                   "width": camera.width, "height": camera.height,
                   "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy},
+                  "background": self.inputs.backgrounds.paths[self._background(index, np.random.default_rng(
+                      [cfg.seed, index]))].name,
                   "annotations": annotations, "scene": scene.to_json()}
         return data, record

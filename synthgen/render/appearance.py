@@ -15,14 +15,19 @@ from synthgen.scene import Appearance
 
 #: ``--appearance fixed``: the mesh as scanned.
 FIXED_APPEARANCE = Appearance()
+#: Share of a textured object's renders that ``--realism textures`` paints with a procedural texture. Faithful
+#: textures alone taught a detector nine packages, not tops: trained on nine textured YCB scans it found 0 of
+#: 220 real tops, against 48 for the 14 procedural demo objects (issue 13's A/B, same recipe and budget).
+RETEXTURE_SHARE = 0.5
 
 
 def sample_appearance(rng: np.random.Generator, hue: float = math.radians(30.0), coated: bool = False,
-                      dented: bool = False) -> Appearance:
+                      dented: bool = False, retextured: bool = False) -> Appearance:
     """Random jitter: hue rotated by up to ``hue`` radians either way, gloss uniform in [0, 1], and a
     seed for the procedural texture used when a mesh's texture is missing. ``coated``: half the time
     the labelled faces are glossy on their own (face gloss 0.6-1: a lid, a laminated carton);
-    ``dented``: half the time a box's upward face sags 0.5-4 mm and its long sides bow in by up to 5 %."""
+    ``dented``: half the time a box's upward face sags 0.5-4 mm and its long sides bow in by up to 5 %;
+    ``retextured``: half the time the mesh's own texture gives way to the procedural one."""
     appearance = Appearance(hue_shift=float(rng.uniform(-hue, hue)), gloss=float(rng.uniform(0.0, 1.0)),
                             texture_seed=int(rng.integers(0, 2**31 - 1)))
     if coated and rng.random() < 0.5:
@@ -30,6 +35,8 @@ def sample_appearance(rng: np.random.Generator, hue: float = math.radians(30.0),
     if dented and rng.random() < 0.5:
         appearance = dataclasses.replace(appearance, sag_m=float(rng.uniform(0.0005, 0.004)),
                                          squeeze=float(rng.uniform(0.0, 0.05)))
+    if retextured and rng.random() < RETEXTURE_SHARE:
+        appearance = dataclasses.replace(appearance, retextured=True)
     return appearance
 
 
@@ -76,11 +83,17 @@ def procedural_colours(points: np.ndarray, seed: int) -> np.ndarray:
 _SUBDIVIDED: BoundedCache = BoundedCache(64 * MiB, lambda item: array_bytes(item[1], item[2]))
 
 
-def styled_mesh(mesh: trimesh.Trimesh, texture_seed: int | None, texture: str) -> trimesh.Trimesh:
-    """``mesh`` as the renderer uploads it: a mesh flagged ``texture: missing`` given a ``texture_seed``
-    gets procedural vertex colours on a copy subdivided finely enough (edges <= 1/24 of its size) to
-    carry the pattern; any other is ``mesh`` itself (hue and gloss are applied at draw time)."""
-    if texture != "missing" or texture_seed is None:
+def procedural_texture_seed(appearance: Appearance, texture: str) -> int | None:
+    """The procedural texture an object is drawn with: its ``texture_seed`` when its mesh's texture is
+    missing or the appearance is ``retextured``, else None (the mesh's own colours)."""
+    return appearance.texture_seed if texture == "missing" or appearance.retextured else None
+
+
+def styled_mesh(mesh: trimesh.Trimesh, texture_seed: int | None) -> trimesh.Trimesh:
+    """``mesh`` as the renderer uploads it: given a ``texture_seed`` (:func:`procedural_texture_seed`),
+    procedural vertex colours on a copy subdivided finely enough (edges <= 1/24 of its size) to carry the
+    pattern; else ``mesh`` itself (hue and gloss are applied at draw time)."""
+    if texture_seed is None:
         return mesh
     _, vertices, faces = _SUBDIVIDED.get(id(mesh), lambda: (mesh, *trimesh.remesh.subdivide_to_size(
         mesh.vertices, mesh.faces, max_edge=float(np.ptp(mesh.vertices, axis=0).max()) / 24.0)))

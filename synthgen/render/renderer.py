@@ -42,7 +42,7 @@ import trimesh
 from OpenGL import GL
 
 from synthgen.memory import ASSET_BUDGET_BYTES, GL_MESH_BUDGET_BYTES, BoundedCache, mesh_bytes
-from synthgen.render.appearance import rotate_hue, styled_mesh
+from synthgen.render.appearance import procedural_texture_seed, rotate_hue, styled_mesh
 from synthgen.render.dents import box_depth, dent_face
 from synthgen.scene import Appearance, Camera, Scene
 
@@ -289,7 +289,7 @@ class Renderer:
         are the cost; a dented copy shares its materials and textures); hue is turned after the draw.
         ``glosses`` maps the meshes a scene uses so far to their gloss: a second object of the scene on
         the same mesh with another gloss gets a mesh of its own."""
-        seed = appearance.texture_seed if asset.texture == "missing" else None
+        seed = procedural_texture_seed(appearance, asset.texture)
         gloss = (appearance.gloss, appearance.face_gloss)
         key = (asset.name, id(asset.mesh), seed)
         if glosses.get(key, gloss) != gloss:
@@ -297,7 +297,7 @@ class Renderer:
         glosses[key] = gloss
 
         def make():
-            styled = styled_mesh(asset.mesh, seed, asset.texture)
+            styled = styled_mesh(asset.mesh, seed)
             mesh = _coat(pyrender.Mesh.from_trimesh(styled, smooth=asset.mesh.visual.kind != "face"),
                          _coated_faces(styled, asset.faces))
             roles = [(p.material.roughnessFactor, p.material.metallicFactor, k == 1) for k, p in enumerate(mesh.primitives)]

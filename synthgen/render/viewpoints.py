@@ -89,7 +89,7 @@ class ViewSpec:
             raise UserError(f"roll {self.roll}: MIN is larger than MAX")
 
     @classmethod
-    def parse(cls, elevation: str = "30:90", distance: str = "0.4:1.2", roll: str = "-180:180") -> "ViewSpec":
+    def parse(cls, elevation: str = "20:90", distance: str = "0.4:1.2", roll: str = "-180:180") -> "ViewSpec":
         """From CLI strings: elevation and roll in degrees, distance in metres."""
         e0, e1 = parse_range(elevation, "--elevation", 0.0, 90.0)
         d0, d1 = parse_range(distance, "--distance", 1e-3, 1e3)
