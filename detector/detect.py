@@ -7,6 +7,7 @@ or the word ``classical`` for the OpenCV baseline, which answers the same ``dete
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,22 @@ def resolve_device(device: str = "auto") -> torch.device:
         return torch.device(device)
     except RuntimeError as exc:
         raise UserError(f"--device {device!r} is not a torch device; use auto, cpu or cuda") from exc
+
+
+@contextmanager
+def torch_threads(n: int):
+    """Run the block with ``n`` torch threads (and onnxruntime sessions loaded in it), then restore the count.
+
+    Why: a detector called one frame at a time between other work (the grasp cell's physics and
+    rendering) gains little from a second thread, and on a machine whose cores are shared OpenMP's
+    waiting threads make a frame ten times slower (see :mod:`detector.video`).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: float, iou: float,

@@ -16,7 +16,7 @@ from pathlib import Path
 from grasp.camera import DEPTH_NOISE_MODELS
 from grasp.cell import Cell
 from grasp.feed import feed_plan, run_feed
-from grasp.perception import PERCEPTION_MODES, DetectorPerception, OraclePerception
+from grasp.perception import PERCEPTION_MODES, DetectorPerception, OraclePerception, detection_threads
 from grasp.report import write_failure_strip, write_report
 from grasp.scenery import Scenery
 from grasp.trials import (Recorder, check_layout, clutter_seed, protocol_objects, protocol_plan, run_clutter, run_single,
@@ -57,63 +57,64 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
         raise UserError(f"--perception {perception!r}: choose one of {', '.join(PERCEPTION_MODES)}")
     if depth_noise not in DEPTH_NOISE_MODELS:
         raise UserError(f"--depth-noise {depth_noise!r}: choose one of {', '.join(DEPTH_NOISE_MODELS)}")
-    scenery = Scenery.make(backgrounds)
-    key = {"version": PROTOCOL_VERSION, "perception": perception, "depth_noise": depth_noise, "seed": seed,
-           "quick": quick, "refit": refit, "scenery": scenery.describe()}
-    if perception == "detector":
-        weights = Path(weights) if weights is not None else DEFAULT_WEIGHTS
-        if str(weights) == "classical":
-            key["weights"], conf = "classical", None
-        elif not weights.is_file():
-            raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make train` "
-                            f"or run with --perception oracle")
+    with detection_threads(perception):
+        scenery = Scenery.make(backgrounds)
+        key = {"version": PROTOCOL_VERSION, "perception": perception, "depth_noise": depth_noise, "seed": seed,
+               "quick": quick, "refit": refit, "scenery": scenery.describe()}
+        if perception == "detector":
+            weights = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+            if str(weights) == "classical":
+                key["weights"], conf = "classical", None
+            elif not weights.is_file():
+                raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make train` "
+                                f"or run with --perception oracle")
+            else:
+                tuned = load_tuning(Path(tuning) if tuning is not None else Path(out) / "tuning.json", weights, seed,
+                                    scenery)
+                key["weights"], conf = weights_key(weights), tuned["conf"]
+                key["thresholds"] = {"conf": conf, "tuning_seeds": tuned["tuning_seeds"], "f1": tuned["f1"]}
+            percept = DetectorPerception(weights, conf, refit)
         else:
-            tuned = load_tuning(Path(tuning) if tuning is not None else Path(out) / "tuning.json", weights, seed,
-                                scenery)
-            key["weights"], conf = weights_key(weights), tuned["conf"]
-            key["thresholds"] = {"conf": conf, "tuning_seeds": tuned["tuning_seeds"], "f1": tuned["f1"]}
-        percept = DetectorPerception(weights, conf, refit)
-    else:
-        percept = OraclePerception(refit)
-    cell = Cell()
-    objects, notes = protocol_objects(Path(library), cell.gripper.stroke)
-    by_name = {o.name: o for o in objects}
-    key["objects"] = sorted(f"{o.name}:{o.visual_file.parent.name}" for o in objects)
-    plan = protocol_plan(objects, seed, quick)
-    folder = Path(out) / setting_name(perception, depth_noise, quick, weights, refit)
-    trials = ([("single", i, [name], name, k) for i, (name, k) in enumerate(plan.single)]
-              + [("clutter", i, names, kind, None) for i, (kind, names) in enumerate(plan.clutter)]
-              + [("feed", i, names, "feed", None) for i, names in enumerate(feed_plan(objects, seed, quick))])
-    recorder_camera = side_camera() if strips else None
-    todo = [t for t in trials if not _done(folder / "records" / f"{t[0]}-{t[1]:03d}.json", key)]
-    for protocol, index, names, label, placement in todo:  # every layout first: refuse before any trial runs
-        if protocol == "feed":  # objects put down later; one with no free place is counted, not refused
-            continue
-        check_layout(cell, [by_name[n] for n in names], single_seed(seed, label, placement) if protocol == "single"
-                     else clutter_seed(seed, index), clutter=protocol == "clutter", scenery=scenery)
-    for protocol, index, names, label, placement in progress(todo, total=len(todo),
-                                                               desc=f"grasp {folder.name}", unit="trial"):
-        record_path = folder / "records" / f"{protocol}-{index:03d}.json"
-        recorder = Recorder(recorder_camera)
-        t0 = time.perf_counter()
-        extra = {}
-        if protocol == "single":
-            attempts = run_single(cell, by_name[label], single_seed(seed, label, placement), percept, depth_noise,
-                                  recorder, index, scenery)
-        elif protocol == "clutter":
-            attempts = run_clutter(cell, [by_name[n] for n in names], index, label, percept, depth_noise,
-                                   seed, recorder, scenery)
-            extra["redrawn_piles"] = cell.redrawn_piles
-        else:
-            attempts, extra["feed"] = run_feed(cell, [by_name[n] for n in names], index, percept, depth_noise, seed,
-                                               recorder, scenery)
-        for a in attempts:
-            if not a.success and strips:
-                write_failure_strip(folder / "failures" / f"{protocol}-{index:03d}-{a.attempt}.png", recorder, a)
-        atomic.write_json(record_path, {"key": key, "protocol": protocol, "index": index, "objects": names,
-                                        "group_kind": by_name[label].kind if protocol == "single" else label,
-                                        "attempts": [a.to_json() for a in attempts], **extra,
-                                        "wall_s": time.perf_counter() - t0})
-    cell.close()
-    return write_report(Path(out), notes=notes, current=folder.name, key=key,
-                        trials={f"{protocol}-{index:03d}" for protocol, index, *_ in trials})
+            percept = OraclePerception(refit)
+        cell = Cell()
+        objects, notes = protocol_objects(Path(library), cell.gripper.stroke)
+        by_name = {o.name: o for o in objects}
+        key["objects"] = sorted(f"{o.name}:{o.visual_file.parent.name}" for o in objects)
+        plan = protocol_plan(objects, seed, quick)
+        folder = Path(out) / setting_name(perception, depth_noise, quick, weights, refit)
+        trials = ([("single", i, [name], name, k) for i, (name, k) in enumerate(plan.single)]
+                  + [("clutter", i, names, kind, None) for i, (kind, names) in enumerate(plan.clutter)]
+                  + [("feed", i, names, "feed", None) for i, names in enumerate(feed_plan(objects, seed, quick))])
+        recorder_camera = side_camera() if strips else None
+        todo = [t for t in trials if not _done(folder / "records" / f"{t[0]}-{t[1]:03d}.json", key)]
+        for protocol, index, names, label, placement in todo:  # every layout first: refuse before any trial runs
+            if protocol == "feed":  # objects put down later; one with no free place is counted, not refused
+                continue
+            check_layout(cell, [by_name[n] for n in names], single_seed(seed, label, placement) if protocol == "single"
+                         else clutter_seed(seed, index), clutter=protocol == "clutter", scenery=scenery)
+        for protocol, index, names, label, placement in progress(todo, total=len(todo),
+                                                                   desc=f"grasp {folder.name}", unit="trial"):
+            record_path = folder / "records" / f"{protocol}-{index:03d}.json"
+            recorder = Recorder(recorder_camera)
+            t0 = time.perf_counter()
+            extra = {}
+            if protocol == "single":
+                attempts = run_single(cell, by_name[label], single_seed(seed, label, placement), percept, depth_noise,
+                                      recorder, index, scenery)
+            elif protocol == "clutter":
+                attempts = run_clutter(cell, [by_name[n] for n in names], index, label, percept, depth_noise,
+                                       seed, recorder, scenery)
+                extra["redrawn_piles"] = cell.redrawn_piles
+            else:
+                attempts, extra["feed"] = run_feed(cell, [by_name[n] for n in names], index, percept, depth_noise, seed,
+                                                   recorder, scenery)
+            for a in attempts:
+                if not a.success and strips:
+                    write_failure_strip(folder / "failures" / f"{protocol}-{index:03d}-{a.attempt}.png", recorder, a)
+            atomic.write_json(record_path, {"key": key, "protocol": protocol, "index": index, "objects": names,
+                                            "group_kind": by_name[label].kind if protocol == "single" else label,
+                                            "attempts": [a.to_json() for a in attempts], **extra,
+                                            "wall_s": time.perf_counter() - t0})
+        cell.close()
+        return write_report(Path(out), notes=notes, current=folder.name, key=key,
+                            trials={f"{protocol}-{index:03d}" for protocol, index, *_ in trials})

@@ -26,6 +26,7 @@ median under the 180-degree period of :func:`synthgen.geometry.angle_diff_deg`).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import cv2
@@ -40,6 +41,9 @@ PERCEPTION_MODES = ("detector", "oracle")
 N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
+#: torch threads the cell detects with: its frames come one at a time between physics steps, and on 2 shared
+#: cores a 672x376 frame of the cpu preset took 50 ms on one thread but 0.6-1.2 s on two (machine load 7).
+DETECT_THREADS = 1
 
 
 @dataclass(frozen=True)
@@ -135,6 +139,15 @@ class OraclePerception:
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         labels = list(oracle_labels(cell, stream.truth).values())
         return [labels for _ in stream.depth_m]
+
+
+def detection_threads(perception: str):
+    """The block runs with ``DETECT_THREADS`` torch threads in detector mode (the oracle imports no torch)."""
+    if perception != "detector":
+        return nullcontext()
+    from detector.detect import torch_threads
+
+    return torch_threads(DETECT_THREADS)
 
 
 class DetectorPerception:

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from grasp.cell import Cell
-from grasp.perception import Label, capture_stream, group_detections, oracle_labels
+from grasp.perception import DETECT_THREADS, Label, capture_stream, group_detections, oracle_labels
 from grasp.scenery import Scenery
 from grasp.trials import clutter_seed, populate, protocol_objects, protocol_plan, single_seed
 from synthgen import atomic
@@ -65,37 +65,38 @@ def tune(weights: str | Path, library: str | Path = "meshes", out: str | Path = 
          seeds: tuple[int, ...] = TUNING_SEEDS, quick: bool = False, backgrounds: str | Path | None = None) -> dict:
     """Choose the thresholds on the scenes of ``seeds`` (with the scenery ``grasp eval --backgrounds`` would
     draw); write and return ``OUT/tuning.json``'s content."""
-    from detector.detect import load
+    from detector.detect import load, torch_threads
 
     weights = Path(weights)
     if not weights.is_file():
         raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make train`")
     if not seeds:
         raise UserError("--seed: give at least one tuning seed")
-    model = load(weights, device="auto")
     scenery = Scenery.make(backgrounds)
     cell = Cell()
     try:
-        objects, _ = protocol_objects(Path(library), cell.gripper.stroke)
-        by_name = {o.name: o for o in objects}
-        scenes = []
-        for seed in seeds:
-            plan = protocol_plan(objects, seed, quick)
-            scenes += [(single_seed(seed, name, k), [name], False) for name, k in plan.single]
-            scenes += [(clutter_seed(seed, i), names, True) for i, (_, names) in enumerate(plan.clutter)]
-        counts = {shape: {t: np.zeros(3, int) for t in CANDIDATES} for shape in SHAPES}
-        floor = min(CANDIDATES)
-        for trial_seed, names, clutter in progress(scenes, total=len(scenes), desc="grasp tune", unit="look"):
-            rng = np.random.default_rng(trial_seed)
-            populate(cell, [by_name[n] for n in names], rng, clutter, scenery)
-            stream = capture_stream(cell, "none", rng)  # the first look of the trial, as eval makes it
-            truth = list(oracle_labels(cell, stream.truth).values())
-            found = [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in model.detect(bgr, conf=floor)]
-                     for bgr in stream.colour_bgr]
-            for shape in SHAPES:
-                for t in CANDIDATES:
-                    seen = group_detections([[d for d in f if d.shape == shape and d.score >= t] for f in found])
-                    counts[shape][t] += matches(seen, truth, shape)
+        with torch_threads(DETECT_THREADS):
+            model = load(weights, device="auto")
+            objects, _ = protocol_objects(Path(library), cell.gripper.stroke)
+            by_name = {o.name: o for o in objects}
+            scenes = []
+            for seed in seeds:
+                plan = protocol_plan(objects, seed, quick)
+                scenes += [(single_seed(seed, name, k), [name], False) for name, k in plan.single]
+                scenes += [(clutter_seed(seed, i), names, True) for i, (_, names) in enumerate(plan.clutter)]
+            counts = {shape: {t: np.zeros(3, int) for t in CANDIDATES} for shape in SHAPES}
+            floor = min(CANDIDATES)
+            for trial_seed, names, clutter in progress(scenes, total=len(scenes), desc="grasp tune", unit="look"):
+                rng = np.random.default_rng(trial_seed)
+                populate(cell, [by_name[n] for n in names], rng, clutter, scenery)
+                stream = capture_stream(cell, "none", rng)  # the first look of the trial, as eval makes it
+                truth = list(oracle_labels(cell, stream.truth).values())
+                found = [[Label(d.shape, np.asarray(d.rbox, float), float(d.score))
+                          for d in model.detect(bgr, conf=floor)] for bgr in stream.colour_bgr]
+                for shape in SHAPES:
+                    for t in CANDIDATES:
+                        seen = group_detections([[d for d in f if d.shape == shape and d.score >= t] for f in found])
+                        counts[shape][t] += matches(seen, truth, shape)
     finally:
         cell.close()
     result = {"weights": weights_key(weights), "tuning_seeds": list(seeds), "quick": quick, "looks": len(scenes),

@@ -18,7 +18,7 @@ import torch
 
 from detector.anchors import fit_anchors, kmeans_sizes, wh_iou
 from detector.data import Augmentation, RboxDataset, collate, load_split, prepare
-from detector.detect import Detection
+from detector.detect import Detection, torch_threads
 from detector.evaluate import average_precision, compute_metrics
 from detector.loss import angle_term, build_targets, detection_loss
 from detector.model import PRESETS, RotatedDetector, decode, preset_config
@@ -111,6 +111,16 @@ def test_module_output_shapes(preset, size):
         assert model.inception(fms[1]).shape == fms[1].shape
         raw = model(x)
     assert raw.shape == (2, size // 16, size // 16, config.num_anchors, 6 + config.num_classes)
+
+
+def test_torch_threads_holds_the_count_in_the_block_and_restores_it_after_an_error():
+    before = torch.get_num_threads()
+    target = 1 if before != 1 else 2
+    with pytest.raises(ValueError):
+        with torch_threads(target):
+            assert torch.get_num_threads() == target
+            raise ValueError("the block fails")
+    assert torch.get_num_threads() == before
 
 
 def test_paper_preset_is_full_darknet53():
