@@ -37,6 +37,21 @@ def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | 
     return f"{source}-{depth_noise}" + ("" if refit else "-norefit") + ("-quick" if quick else "")
 
 
+#: What a trial's scene depends on: records with these key fields equal drew the same scenes, whatever the setting.
+LAYOUT_FIELDS = ("version", "seed", "objects", "quick", "scenery")
+
+
+def laid_out(out: Path, key: dict) -> set[str]:
+    """The trials (``single-000``...) whose scene a record in ``out`` of any setting drew with ``key``'s plan.
+
+    Their layouts fit, so they need no check before the run: a check draws a scene as its trial will
+    (a dense pile settles and is test-cleared), and checking every scene of every setting doubled the work.
+    """
+    want = {k: key.get(k) for k in LAYOUT_FIELDS}
+    return {p.stem for p in Path(out).glob("*/records/*.json")
+            if {k: json.loads(p.read_text()).get("key", {}).get(k) for k in LAYOUT_FIELDS} == want}
+
+
 def _done(record_path: Path, key: dict) -> bool:
     """The trial has a record made with ``key`` (a resumed run skips it)."""
     return record_path.is_file() and json.loads(record_path.read_text()).get("key") == key
@@ -87,9 +102,10 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
                   + [("feed", i, names, "feed", None) for i, names in enumerate(feed_plan(objects, seed, quick))])
         recorder_camera = side_camera() if strips else None
         todo = [t for t in trials if not _done(folder / "records" / f"{t[0]}-{t[1]:03d}.json", key)]
+        checked = laid_out(Path(out), key)
         for protocol, index, names, label, placement in todo:  # every layout first: refuse before any trial runs
-            if protocol == "feed":  # objects put down later; one with no free place is counted, not refused
-                continue
+            if protocol == "feed" or f"{protocol}-{index:03d}" in checked:
+                continue  # feed: objects are put down later; one with no free place is counted, not refused
             check_layout(cell, [by_name[n] for n in names], single_seed(seed, label, placement) if protocol == "single"
                          else clutter_seed(seed, index), clutter=protocol == "clutter", scenery=scenery)
         for protocol, index, names, label, placement in progress(todo, total=len(todo),

@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
+from grasp.evaluate import laid_out
 from synthgen.atomic import write_json
 from synthgen.cli import main
 from synthgen.meshes.primitive import Primitive, labelled_faces
@@ -61,7 +62,11 @@ def test_quick_oracle_eval_writes_report_and_csv_and_resumes(library, tmp_path):
     again = CliRunner().invoke(main, args)  # everything is done: nothing is rerun
     assert again.exit_code == 0, again.output
     assert [p.stat().st_mtime_ns for p in records] == before
-    assert json.loads(records[0].read_text())["key"]["perception"] == "oracle"
+    key = json.loads(records[0].read_text())["key"]
+    assert key["perception"] == "oracle"
+    # another setting on this plan draws the same scenes: it need not check their layouts again; another seed must
+    assert laid_out(out, {**key, "perception": "detector", "depth_noise": "zed"}) == {p.stem for p in records}
+    assert laid_out(out, {**key, "seed": 1}) == set() and laid_out(out, {**key, "quick": False}) == set()
 
 
 def test_missing_checkpoint_is_one_line_error_and_writes_nothing(library, tmp_path):
