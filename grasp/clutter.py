@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from grasp.cell import Cell, SimObject, top_face
 from synthgen.errors import UserError
-from synthgen.geometry import polygon_iou
+from synthgen.geometry import convex_overlap
 
 STACK_P = 0.5
 TOUCH_P = 0.6
@@ -73,7 +73,7 @@ def _height(primitive, T: np.ndarray) -> float:
 
 
 def _overlaps(poly: np.ndarray, others: list[np.ndarray]) -> bool:
-    return any(polygon_iou(poly, q) > 0 for q in others)
+    return any(convex_overlap(poly, q) for q in others)
 
 
 def _push_against(primitive, T_rest, yaw, centre, placed: list[np.ndarray], rng, gap: float, directions: int = 8):

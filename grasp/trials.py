@@ -41,7 +41,7 @@ from grasp.grasp_pose import (ENOUGH_CLEARANCE, MIN_CLEARANCE, GraspPlan, Height
                               plan_grasp)
 from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels
 from synthgen.errors import UserError
-from synthgen.geometry import angle_diff_deg, polygon_iou, project_points
+from synthgen.geometry import angle_diff_deg, convex_overlap, project_points
 from synthgen.scene import Camera
 
 FAILURE_REASONS = ("not detected", "unreachable", "collision", "slipped", "pose error")
@@ -259,7 +259,7 @@ def place_distractors(cell: Cell, scenery: Scenery, rng: np.random.Generator, tr
             circle = xy + (d.radius + 0.02) * np.stack([np.cos(a), np.sin(a)], 1)
             uv = project_points(cell.camera.K, cell.camera.T_cam_world, np.column_stack([circle, np.zeros(16)]))
             inside = (uv.min() >= 0 and uv[:, 0].max() < cell.camera.width and uv[:, 1].max() < cell.camera.height)
-            if inside and not any(polygon_iou(circle, t) > 0 for t in taken):
+            if inside and not any(convex_overlap(circle, t) for t in taken):
                 yaw = rng.uniform(-np.pi, np.pi)
                 T = np.eye(4)
                 T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]

@@ -241,3 +241,22 @@ def test_rotated_nms_edge_cases():
         g.rotated_nms(boxes, torch.tensor([0.1, 0.9, 0.5]), 0.5, shape="triangle")
     with pytest.raises(ValueError):
         g.rotated_nms(boxes, torch.tensor([0.1, 0.9]), 0.5)
+
+
+def test_convex_overlap_is_a_positive_polygon_iou_without_clipping():
+    rng = np.random.default_rng(3)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert not g.convex_overlap(square, square + [1.0, 0.0])  # sharing an edge is no overlap
+    assert not g.convex_overlap(square, square + [1.0, 1.0])  # nor is sharing a corner
+    assert g.convex_overlap(square, square[::-1] + [0.999, 0.5])  # either orientation
+    hexagon = np.stack([np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3)], 1) * 0.6
+    answers = []
+    for _ in range(400):  # a rotated hexagon swept past a rotated rectangle, far off the origin: near-touches too
+        a = rng.uniform(-np.pi, np.pi)
+        rect = g.rbox_to_polygon([500.0, 300.0, 2.0, 0.7, np.degrees(a)])
+        d = rng.uniform(-np.pi, np.pi)
+        for r in np.linspace(0.0, 2.5, 40):
+            q = hexagon + [500.0 + r * np.cos(d), 300.0 + r * np.sin(d)]
+            answers.append(g.convex_overlap(q, rect))
+            assert answers[-1] == (g.polygon_iou(q, rect) > 0), (a, d, r)
+    assert 0.3 < np.mean(answers) < 0.7

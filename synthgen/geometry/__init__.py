@@ -40,7 +40,7 @@ from synthgen.geometry.ellipse import (
     normalize_conic,
     transform_conic,
 )
-from synthgen.geometry.iou import clip_polygon, ellipse_iou, polygon_iou, rbox_iou
+from synthgen.geometry.iou import clip_polygon, convex_overlap, ellipse_iou, polygon_iou, rbox_iou
 from synthgen.geometry.projection import (
     circle_frame,
     deproject_points,
@@ -87,6 +87,7 @@ __all__ = [
     "as_homogeneous",
     "circle_frame",
     "clip_polygon",
+    "convex_overlap",
     "conic_to_ellipse",
     "ellipse_iou",
     "ellipse_to_conic",

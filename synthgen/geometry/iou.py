@@ -56,6 +56,19 @@ def polygon_iou(p, q):
     return inter_area / union if union > 0 else 0.0
 
 
+def convex_overlap(p, q):
+    """Whether two convex polygons ``(N, 2)``, ``(M, 2)`` (either orientation) overlap by a positive area:
+    ``polygon_iou(p, q) > 0`` without clipping. By the separating axis theorem they do unless the
+    projections of both on the normal of some edge of either are disjoint or merely touch."""
+    p, q = np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64)
+    origin = q.mean(axis=0)  # small cancellation far from (0, 0), as in polygon_iou
+    p, q = p - origin, q - origin
+    edges = np.vstack([np.roll(p, -1, axis=0) - p, np.roll(q, -1, axis=0) - q])
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
+    pp, qq = p @ normals.T, q @ normals.T
+    return not bool(np.any((pp.max(axis=0) <= qq.min(axis=0)) | (qq.max(axis=0) <= pp.min(axis=0))))
+
+
 def rbox_iou(a, b):
     """IoU of two rotated rectangles ``[cx, cy, w, h, angle_deg]`` (exact polygon clipping)."""
     return polygon_iou(rbox_to_polygon(a), rbox_to_polygon(b))
