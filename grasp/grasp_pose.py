@@ -23,7 +23,6 @@
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -134,6 +133,18 @@ def top_plane_normal(pts_world: np.ndarray, inside: np.ndarray, top_z: float) ->
     return n if MIN_TOP_TILT_DEG <= tilt <= MAX_TOP_TILT_DEG else up
 
 
+def median_depth(depths: tuple[np.ndarray, ...], step: int = 1) -> np.ndarray:
+    """Per pixel (every ``step``-th in each direction) the median of the frames' valid depths (> 0), NaN where
+    none has one: ``np.nanmedian`` over the frames, by one sort (its masked-array path took 6 times as long)."""
+    stack = np.stack([d[::step, ::step] for d in depths]).astype(np.float64)
+    stack[stack <= 0] = np.nan
+    ordered = np.sort(stack, axis=0)  # NaN last
+    n = np.count_nonzero(stack == stack, axis=0)
+    lower = np.take_along_axis(ordered, (np.maximum(n - 1, 0) // 2)[None], axis=0)[0]
+    upper = np.take_along_axis(ordered, np.minimum(n // 2, len(stack) - 1)[None], axis=0)[0]
+    return (lower + upper) / 2  # NaN where n = 0: both are NaN
+
+
 def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], top_z: float,
                    detected_xy: np.ndarray) -> np.ndarray | None:
     """The top face's outline (4, 2) in world xy refit from depth, or None when depth cannot tell.
@@ -150,11 +161,7 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     detected face (it leaked into something of the same height), or less than ``MIN_REFIT_SHARE`` of it
     (a fragment between the holes of a glossy top).
     """
-    stack = np.stack(depths).astype(np.float64)
-    stack[stack <= 0] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # pixels with no valid depth in any frame: NaN
-        depth = np.nanmedian(stack, axis=0)
+    depth = median_depth(depths)
     H, W = depth.shape
     v, u = np.nonzero(np.isfinite(depth))
     uv = np.stack([u, v], axis=1).astype(np.float64)
@@ -239,11 +246,7 @@ class HeightMap:
     @classmethod
     def from_depth(cls, camera: Camera, depths: tuple[np.ndarray, ...], step: int = 2) -> "HeightMap":
         """Every ``step``-th pixel in each direction (the fingers are wider than 2 pixels' footprint)."""
-        stack = np.stack([d[::step, ::step] for d in depths]).astype(np.float64)
-        stack[stack <= 0] = np.nan
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # pixels with no valid depth in any frame
-            depth = np.nanmedian(stack, axis=0)
+        depth = median_depth(depths, step)
         v, u = np.nonzero(np.isfinite(depth))
         uv = np.stack([u, v], axis=1).astype(np.float64) * step
         return cls(deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u]))

@@ -8,8 +8,8 @@ import trimesh
 
 from grasp import cell as cl
 from grasp import ik, motion, ur5
-from grasp.camera import RGBD, noisy_depth
-from grasp.grasp_pose import locate_face
+from grasp.camera import RGBD, noisy_depth, view_holes
+from grasp.grasp_pose import locate_face, median_depth
 from grasp.perception import Label, OraclePerception, Seen, capture_stream, group_detections, oracle_labels
 from grasp.trials import Attempt, Recorder, run_single
 from synthgen.geometry import angle_diff_deg, deproject_points, project_points, ray_plane_points
@@ -119,6 +119,13 @@ def test_zed_depth_error_grows_with_distance_squared_and_glossy_tops_have_holes(
     assert (glossy[v - 10:v + 11, u - 10:u + 11] == 0).mean() > 0.95  # the highlight is a hole...
     assert (glossy[:, :40] == 0).mean() < 0.05  # ...the rest of the face, away from it, is not
     assert (matte[v - 10:v + 11, u - 10:u + 11] == 0).mean() < 0.05
+    # A stream's frames share the view's holes, computed once: the same frames as computed per frame
+    half = RGBD(frame.rgb, np.where(np.arange(cam.width) < 300, flat, depth), body)
+    holes = view_holes(half, cam, frozenset({7}), mirror)
+    once, each = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(2):
+        np.testing.assert_array_equal(noisy_depth(half, cam, "zed", once, frozenset({7}), mirror, holes=holes),
+                                      noisy_depth(half, cam, "zed", each, frozenset({7}), mirror))
 
 
 def test_grouping_takes_the_median_and_drops_rare_detections():
@@ -234,3 +241,19 @@ def test_concave_mesh_is_decomposed_and_convex_one_is_not():
     assert cl.is_concave(cup, cup.convex_hull)
     can = trimesh.creation.cylinder(0.04, 0.10)
     assert not cl.is_concave(can, can.convex_hull)
+
+
+def test_median_depth_is_nanmedian_over_the_frames_of_valid_depth():
+    rng = np.random.default_rng(5)
+    for n_frames in (10, 5, 2, 1):  # even and odd counts of valid frames at a pixel, and none
+        depths = tuple(np.where(rng.random((30, 40)) < 0.3, 0.0, rng.uniform(0.4, 0.9, (30, 40))).astype(np.float32)
+                       for _ in range(n_frames))
+        depths[0][:3, :3] = 0.0
+        for d in depths:
+            d[:2, :2] = 0.0  # no frame has depth there
+        stack = np.stack(depths).astype(np.float64)
+        stack[stack <= 0] = np.nan
+        with pytest.warns(RuntimeWarning):
+            expected = np.nanmedian(stack, axis=0)
+        np.testing.assert_array_equal(median_depth(depths), expected)
+        np.testing.assert_array_equal(median_depth(depths, 3), expected[::3, ::3])
