@@ -153,29 +153,19 @@ def surface_normals_cam(camera: Camera, depth_m: np.ndarray) -> np.ndarray:
     return n
 
 
-def noisy_depth(frame: RGBD, camera: Camera, model: str, rng: np.random.Generator,
-                glossy_ids: frozenset[int] = frozenset(), lighting: CellLighting = CellLighting(),
-                params: ZedDepthModel = ZedDepthModel()) -> np.ndarray:
-    """The depth image one frame of the sensor would report (``model`` = 'none' returns it unchanged)."""
-    if model == "none":
-        return frame.depth_m
-    if model != "zed":
-        raise ValueError(f"unknown depth noise model {model!r}; choose one of {DEPTH_NOISE_MODELS}")
+def view_holes(frame: RGBD, camera: Camera, glossy_ids: frozenset[int] = frozenset(),
+               lighting: CellLighting = CellLighting(), params: ZedDepthModel = ZedDepthModel()) -> np.ndarray:
+    """Where stereo matching fails in every frame of a still view: no surface, the occlusion band beside a
+    depth edge, and a glossy surface mirroring the light into the lens (:func:`noisy_depth` adds dropouts)."""
     z = frame.depth_m.astype(np.float64)
     H, W = z.shape
     valid = z > 0
-    # Disparity noise in pixels -> depth noise z^2 / (f B) per pixel of disparity.
-    coarse = rng.standard_normal((max(2, H // 24), max(2, W // 24)))
-    smooth = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_CUBIC) * params.smooth_sigma_px
-    disparity_err = smooth + rng.standard_normal((H, W)) * params.disparity_sigma_px
-    out = z + z**2 / (camera.fx * params.baseline_m) * disparity_err
-    holes = ~valid | (rng.random((H, W)) < params.dropout)
     # Occlusion band: the pixels just beyond a depth edge that the other eye cannot see.
     jump = np.zeros_like(valid)
     jump[:, 1:] = np.abs(np.diff(np.where(valid, z, 10.0), axis=1)) > params.edge_jump_m
     if params.edge_band_px > 0:
         jump = cv2.dilate(jump.astype(np.uint8), np.ones((1, 2 * params.edge_band_px + 1), np.uint8)) > 0
-    holes |= jump
+    holes = ~valid | jump
     if glossy_ids:
         glossy = np.isin(frame.body_id, list(glossy_ids)) & valid
         if glossy.any():
@@ -187,4 +177,29 @@ def noisy_depth(frame: RGBD, camera: Camera, model: str, rng: np.random.Generato
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
             mirror = 2 * (n_cam @ toward_light_cam)[..., None] * n_cam - toward_light_cam
             holes |= glossy & ((mirror * to_eye).sum(-1) > np.cos(np.radians(params.glossy_cone_deg)))
-    return np.where(holes, 0.0, out).astype(np.float32)
+    return holes
+
+
+def noisy_depth(frame: RGBD, camera: Camera, model: str, rng: np.random.Generator,
+                glossy_ids: frozenset[int] = frozenset(), lighting: CellLighting = CellLighting(),
+                params: ZedDepthModel = ZedDepthModel(), holes: np.ndarray | None = None) -> np.ndarray:
+    """The depth image one frame of the sensor would report (``model`` = 'none' returns it unchanged).
+
+    ``holes``: :func:`view_holes` of ``frame`` (with these ``glossy_ids``, ``lighting`` and ``params``) when the
+    caller has it -- a stream of one view computes it once for all its frames.
+    """
+    if model == "none":
+        return frame.depth_m
+    if model != "zed":
+        raise ValueError(f"unknown depth noise model {model!r}; choose one of {DEPTH_NOISE_MODELS}")
+    z = frame.depth_m.astype(np.float64)
+    H, W = z.shape
+    # Disparity noise in pixels -> depth noise z^2 / (f B) per pixel of disparity.
+    coarse = rng.standard_normal((max(2, H // 24), max(2, W // 24)))
+    smooth = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_CUBIC) * params.smooth_sigma_px
+    disparity_err = smooth + rng.standard_normal((H, W)) * params.disparity_sigma_px
+    out = z + z**2 / (camera.fx * params.baseline_m) * disparity_err
+    dropout = rng.random((H, W)) < params.dropout
+    if holes is None:
+        holes = view_holes(frame, camera, glossy_ids, lighting, params)
+    return np.where(holes | dropout, 0.0, out).astype(np.float32)

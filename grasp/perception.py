@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from grasp.camera import RGBD, noisy_depth
+from grasp.camera import RGBD, noisy_depth, view_holes
 from grasp.cell import Cell, top_face
 from synthgen.geometry import (conic_to_ellipse, ellipse_to_polygon, median_rbox, normalize_rbox, polygon_to_rbox,
                                project_circle, project_points, rbox_to_polygon)
@@ -87,7 +87,9 @@ def capture_stream(cell: Cell, depth_noise: str, rng: np.random.Generator, n_fra
     for _ in range(n_frames if colour_frames is None else colour_frames):
         noise = rng.standard_normal(truth.rgb.shape, dtype=np.float32) * COLOUR_NOISE_SIGMA
         colour.append(np.clip(bgr + noise, 0, 255).astype(np.uint8))
-    depth = [noisy_depth(truth, cell.camera, depth_noise, rng, glossy, cell.lighting) for _ in range(n_frames)]
+    holes = view_holes(truth, cell.camera, glossy, cell.lighting) if depth_noise != "none" else None
+    depth = [noisy_depth(truth, cell.camera, depth_noise, rng, glossy, cell.lighting, holes=holes)
+             for _ in range(n_frames)]
     return Stream(truth, tuple(colour), tuple(depth))
 
 
