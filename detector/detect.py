@@ -158,8 +158,7 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     """A ready detector: a checkpoint path, ``"classical"`` for the OpenCV baseline, or
     ``"ultralytics:PATH"`` for a YOLO-OBB peer (:mod:`detector.ultralytics_peer`). On the CPU a
     checkpoint's up-to-date ONNX export runs instead of torch, being faster (:mod:`detector.onnx_model`),
-    unless ``onnx`` is False or ``rect`` is set (the export takes only the trained square canvas).
-    ``rect``: see :class:`Detector`; the baseline works on the image itself."""
+    unless ``onnx`` is False. ``rect``: see :class:`Detector`; the baseline works on the image itself."""
     if str(weights) == "classical":
         from detector.classical import ClassicalDetector
 
@@ -174,10 +173,10 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
     anchors = torch.as_tensor(ckpt["anchors"])
-    if onnx and not rect and dev.type == "cpu":
+    if onnx and dev.type == "cpu":
         from detector.onnx_model import onnx_network
 
-        network = onnx_network(Path(weights), config, anchors)
+        network = onnx_network(Path(weights), config, anchors, any_size=rect)
         if network is not None:
             return Detector(network, ckpt["class_names"], dev, conf, iou, rect)
     model = RotatedDetector(config, anchors)

@@ -1,8 +1,9 @@
 """The network of a checkpoint as ONNX, run by onnxruntime in ``detect`` and ``eval`` on the CPU.
 
 ``synthgen export-model W.pt --onnx`` writes ``W.onnx`` beside it: the network alone (decoding and
-rotated NMS stay in :mod:`detector.detect`), input ``images`` (1, 3, S, S) in [0, 1], output ``raw``
-as the torch model returns it, and the SHA-256 of ``W.pt`` in its metadata. :func:`detector.load` then
+rotated NMS stay in :mod:`detector.detect`), input ``images`` (1, 3, H, W) in [0, 1] with H and W any
+multiples of 32 (the trained square and video's rectangular letterbox alike), output ``raw`` as the
+torch model returns it, and the SHA-256 of ``W.pt`` in its metadata. :func:`detector.load` then
 runs ``W.onnx`` instead of torch on the CPU while it still matches ``W.pt``, being faster: per 416x416
 ``detect()`` of the cpu preset, 29-30 vs 37-41 ms of CPU time with one thread and 93-105 vs 177-388 ms
 with two, in two runs of ``python -m bench onnx`` on a 2-core machine shared with other work (load
@@ -26,6 +27,7 @@ from synthgen.atomic import atomic_path
 from synthgen.errors import UserError
 
 DIGEST_KEY = "synthgen_checkpoint_sha256"
+MAX_SIDE = 2048  # px: the largest canvas side an export takes
 
 
 def checkpoint_digest(path: Path) -> str:
@@ -62,8 +64,9 @@ def export_onnx(weights: str | Path) -> Path:
         warnings.simplefilter("ignore")  # the exporter's notes (torchvision absent, deprecations) are not the user's
         exporter_log.setLevel(logging.ERROR)
         try:
+            rows, cols = (32 * torch.export.Dim(name, min=1, max=MAX_SIDE // 32) for name in ("rows", "cols"))
             program = torch.onnx.export(model, (x,), input_names=["images"], output_names=["raw"], dynamo=True,
-                                        verbose=False)
+                                        verbose=False, dynamic_shapes={"images": {2: rows, 3: cols}})
         finally:
             exporter_log.setLevel(level)
         proto = program.model_proto
@@ -90,9 +93,10 @@ class OnnxNetwork:
         return torch.from_numpy(raw)
 
 
-def onnx_network(weights: Path, config, anchors: torch.Tensor) -> OnnxNetwork | None:
+def onnx_network(weights: Path, config, anchors: torch.Tensor, any_size: bool = False) -> OnnxNetwork | None:
     """The network of ``weights`` run by onnxruntime, when ``weights`` with ``.onnx`` was exported from
-    this very checkpoint and onnxruntime is installed; else None (a stale export is named in a warning)."""
+    this very checkpoint and onnxruntime is installed; else None (a stale export is named in a warning).
+    ``any_size``: only an export that takes any canvas size (not an older one of the square alone)."""
     path = Path(weights).with_suffix(".onnx")
     if not path.is_file():
         return None
@@ -106,5 +110,9 @@ def onnx_network(weights: Path, config, anchors: torch.Tensor) -> OnnxNetwork | 
     if session.get_modelmeta().custom_metadata_map.get(DIGEST_KEY) != checkpoint_digest(weights):
         print(f"warning: {path} was exported from another {Path(weights).name}; running torch instead "
               f"(re-run `synthgen export-model {weights} --onnx`)", file=sys.stderr)
+        return None
+    if any_size and not all(isinstance(n, str) for n in session.get_inputs()[0].shape[2:]):
+        print(f"warning: {path} takes only the {config.img}x{config.img} canvas; running torch on the rectangular "
+              f"letterbox (re-run `synthgen export-model {weights} --onnx` for an export of any size)", file=sys.stderr)
         return None
     return OnnxNetwork(session, config, anchors)

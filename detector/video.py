@@ -163,10 +163,10 @@ def detect_video(source: str | Path, weights: str | Path, out: str | Path = "run
     threads_before = torch.get_num_threads()
     capture, name, live = open_source(source)
     try:
-        detector = load(weights, device, conf=conf, rect=True)
         cores = len(os.sched_getaffinity(0))
         workers = workers or min(cores, MAX_WORKERS)
-        torch.set_num_threads(threads or max(1, cores // workers))
+        torch.set_num_threads(threads or max(1, cores // workers))  # before load: an ONNX session takes it too
+        detector = load(weights, device, conf=conf, rect=True)
         ok, first = capture.read()
         if not ok:
             raise UserError(f"{source}: no frame could be read (an empty or damaged video, or a camera without "

@@ -307,6 +307,12 @@ def test_onnx_export_detects_as_torch_does_and_detect_runs_it(rendered8, trained
             assert abs(e.score - d.score) < 1e-4
             checked += 1
     assert checked > 5
+    # the export takes any canvas: video's rectangular letterbox runs it too, as torch does
+    torch_rect, onnx_rect = load(weights, device="cpu", onnx=False, rect=True), load(weights, device="cpu", rect=True)
+    assert isinstance(onnx_rect.model, OnnxNetwork)
+    x = torch.rand(1, 3, 96, 160)
+    with torch.inference_mode():
+        np.testing.assert_allclose(onnx_rect.model(x).numpy(), torch_rect.model(x).numpy(), atol=1e-4)
     # a checkpoint trained on after the export: torch again, with a warning naming the stale export
     ckpt = torch.load(weights, weights_only=True)
     ckpt["epoch"] += 1
