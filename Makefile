@@ -67,10 +67,12 @@ bench-peer: setup $(PEER_VENV)/.installed
 ## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never
 ## evaluated), then evaluated on seed 0 without and with ZED-like depth noise, without the depth refit of box
 ## tops (what the detector alone gives), and with ground-truth perception for comparison.
-## Writes runs/grasp/report.md and trials.csv; re-running resumes.
+## Writes runs/grasp/report.md and trials.csv; re-running resumes. The checkpoint is exported to ONNX first:
+## on the CPU the cell's detector then runs onnxruntime (the same outputs to 5e-7, about 30 instead of 50 ms a frame).
 grasp-eval: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	@test -f runs/train/best.pt || $(MAKE) train
+	$(BIN)/synthgen export-model runs/train/best.pt --onnx
 	$(BIN)/synthgen grasp tune --weights runs/train/best.pt
 	$(BIN)/synthgen grasp eval --perception detector --depth-noise none
 	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed

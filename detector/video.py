@@ -9,7 +9,8 @@ network on consecutive frames at once, the caller's thread tracks them in frame 
 (:class:`~detector.tracking.Tracker`), a writer thread draws and encodes (OpenCV and torch release the
 GIL while they work). A file is read frame by frame, none skipped; a camera is live, so the reader keeps
 only the newest frame and counts those the detector was too slow for. The network runs on the
-rectangular letterbox (:func:`detector.detect.rect_letterbox`). Why frames in parallel, each with one
+rectangular letterbox (:func:`detector.detect.rect_letterbox`), by onnxruntime when the checkpoint has an
+up-to-date export (``synthgen export-model W.pt --onnx``: 23 against 29 ms of CPU per 416x320 frame). Why frames in parallel, each with one
 torch thread on 2 cores, rather than one frame on 2 threads: OpenMP's threads spin while they wait for
 each other, and when the reader and writer (or any other work) take a core from them a frame costs ten
 times as long -- on 2 shared cores, 3.3 FPS with 2 torch threads against 33 FPS with 1
