@@ -68,7 +68,7 @@ bench-peer: setup $(PEER_VENV)/.installed
 ## evaluated), then evaluated on seed 0 without and with ZED-like depth noise, without the depth refit of box
 ## tops (what the detector alone gives), and with ground-truth perception for comparison.
 ## Writes runs/grasp/report.md and trials.csv; re-running resumes. The checkpoint is exported to ONNX first:
-## on the CPU the cell's detector then runs onnxruntime (the same outputs to 5e-7, about 30 instead of 50 ms a frame).
+## on the CPU the cell's detector then runs onnxruntime (raw outputs equal to 5e-7, a quarter less CPU; detector/onnx_model.py).
 grasp-eval: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	@test -f runs/train/best.pt || $(MAKE) train
