@@ -5,8 +5,11 @@ captured backgrounds (:func:`synthgen.dataset.backgrounds.sample_background`; ``
 DIR``), or without photos one of the procedural tops ``backgrounds demo`` draws (wood, laminate, cloth) --
 never the plain colour every trial once shared; ``backgrounds capture-sim`` draws the same tops, so its
 views are views of the trial scenes. Then 1-3 distractors stand on the table: things the robot must
-neither take for a can or a box nor touch (a marker pen, a ball, a stone, a tape roll), procedural meshes
-in random colours. The light is drawn per trial as before (:meth:`grasp.camera.CellLighting.sample`).
+neither take for a can or a box nor touch (a marker pen, a stone, a tape roll), procedural meshes in
+random colours. No ball: the datasets label a sphere's outline as an ellipse (:mod:`synthgen.render.labels`),
+so the detector is taught to find balls, and one on the table was taken for a target in 14 of the 31
+single-object failures of detector mode (r1 checkpoint, ZED depth). The light is drawn per trial as
+before (:meth:`grasp.camera.CellLighting.sample`).
 """
 
 from __future__ import annotations
@@ -41,11 +44,10 @@ def distractor_meshes() -> dict[str, trimesh.Trimesh]:
     """The procedural distractors, each resting on z = 0 in its own frame."""
     pen = trimesh.creation.capsule(height=0.12, radius=0.007, count=[16, 16])
     pen.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
     stone = trimesh.convex.convex_hull(np.random.default_rng(7).normal(0, 1, (40, 3)) * [0.018, 0.013, 0.008])
     tape = trimesh.creation.annulus(r_min=0.025, r_max=0.045, height=0.025, sections=48)
     out = {}
-    for name, mesh in (("marker_pen", pen), ("ball", ball), ("stone", stone), ("tape_roll", tape)):
+    for name, mesh in (("marker_pen", pen), ("stone", stone), ("tape_roll", tape)):
         mesh.apply_translation([0, 0, -mesh.bounds[0][2]])
         out[name] = mesh
     return out

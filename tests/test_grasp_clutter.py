@@ -12,7 +12,7 @@ from grasp import cell as cl
 from grasp.clutter import footprint
 from grasp.grasp_pose import HeightMap, grasp_room, locate_face, plan_grasp
 from grasp.perception import OraclePerception, Seen, capture_stream, oracle_labels
-from grasp.scenery import Scenery
+from grasp.scenery import Scenery, distractor_meshes
 from grasp.trials import Recorder, attempt_pick, populate
 from synthgen.dataset.backgrounds import BackgroundSet
 from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
@@ -105,6 +105,13 @@ def test_table_of_captured_photos_with_distractors(cell, objects):
         views.append(frame.rgb)
     assert np.abs(views[0].astype(int) - views[1]).mean() > 10 and np.abs(colours[0] - colours[1]).max() > 10
     assert BackgroundSet.scan(REAL_BACKGROUNDS).paths  # the photos the table was drawn from
+
+
+def test_no_distractor_is_round_as_a_ball_that_the_datasets_label_an_ellipse():
+    for name, mesh in distractor_meshes().items():  # a ball: equal extents, every vertex one radius from the centre
+        extents = mesh.bounding_box.extents
+        r = np.linalg.norm(mesh.vertices - mesh.bounding_box.centroid, axis=1)
+        assert np.ptp(extents) > 0.1 * extents.max() or np.std(r) > 0.1 * np.mean(r), name
 
 
 def test_a_slid_object_is_tracked_and_counted_at_rest_only_once_it_stops(cell):
