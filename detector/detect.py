@@ -7,6 +7,7 @@ or the word ``classical`` for the OpenCV baseline, which answers the same ``dete
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,22 @@ def resolve_device(device: str = "auto") -> torch.device:
         return torch.device(device)
     except RuntimeError as exc:
         raise UserError(f"--device {device!r} is not a torch device; use auto, cpu or cuda") from exc
+
+
+@contextmanager
+def torch_threads(n: int):
+    """Run the block with ``n`` torch threads (and onnxruntime sessions loaded in it), then restore the count.
+
+    Why: a detector called one frame at a time between other work (the grasp cell's physics and
+    rendering) gains little from a second thread, and on a machine whose cores are shared OpenMP's
+    waiting threads make a frame ten times slower (see :mod:`detector.video`).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: float, iou: float,
@@ -141,8 +158,7 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     """A ready detector: a checkpoint path, ``"classical"`` for the OpenCV baseline, or
     ``"ultralytics:PATH"`` for a YOLO-OBB peer (:mod:`detector.ultralytics_peer`). On the CPU a
     checkpoint's up-to-date ONNX export runs instead of torch, being faster (:mod:`detector.onnx_model`),
-    unless ``onnx`` is False or ``rect`` is set (the export takes only the trained square canvas).
-    ``rect``: see :class:`Detector`; the baseline works on the image itself."""
+    unless ``onnx`` is False. ``rect``: see :class:`Detector`; the baseline works on the image itself."""
     if str(weights) == "classical":
         from detector.classical import ClassicalDetector
 
@@ -157,10 +173,10 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
     anchors = torch.as_tensor(ckpt["anchors"])
-    if onnx and not rect and dev.type == "cpu":
+    if onnx and dev.type == "cpu":
         from detector.onnx_model import onnx_network
 
-        network = onnx_network(Path(weights), config, anchors)
+        network = onnx_network(Path(weights), config, anchors, any_size=rect)
         if network is not None:
             return Detector(network, ckpt["class_names"], dev, conf, iou, rect)
     model = RotatedDetector(config, anchors)

@@ -9,7 +9,8 @@ network on consecutive frames at once, the caller's thread tracks them in frame 
 (:class:`~detector.tracking.Tracker`), a writer thread draws and encodes (OpenCV and torch release the
 GIL while they work). A file is read frame by frame, none skipped; a camera is live, so the reader keeps
 only the newest frame and counts those the detector was too slow for. The network runs on the
-rectangular letterbox (:func:`detector.detect.rect_letterbox`). Why frames in parallel, each with one
+rectangular letterbox (:func:`detector.detect.rect_letterbox`), by onnxruntime when the checkpoint has an
+up-to-date export (``synthgen export-model W.pt --onnx``: 23 against 29 ms of CPU per 416x320 frame). Why frames in parallel, each with one
 torch thread on 2 cores, rather than one frame on 2 threads: OpenMP's threads spin while they wait for
 each other, and when the reader and writer (or any other work) take a core from them a frame costs ten
 times as long -- on 2 shared cores, 3.3 FPS with 2 torch threads against 33 FPS with 1
@@ -163,10 +164,10 @@ def detect_video(source: str | Path, weights: str | Path, out: str | Path = "run
     threads_before = torch.get_num_threads()
     capture, name, live = open_source(source)
     try:
-        detector = load(weights, device, conf=conf, rect=True)
         cores = len(os.sched_getaffinity(0))
         workers = workers or min(cores, MAX_WORKERS)
-        torch.set_num_threads(threads or max(1, cores // workers))
+        torch.set_num_threads(threads or max(1, cores // workers))  # before load: an ONNX session takes it too
+        detector = load(weights, device, conf=conf, rect=True)
         ok, first = capture.read()
         if not ok:
             raise UserError(f"{source}: no frame could be read (an empty or damaged video, or a camera without "

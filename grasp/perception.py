@@ -26,12 +26,13 @@ median under the 180-degree period of :func:`synthgen.geometry.angle_diff_deg`).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from grasp.camera import RGBD, noisy_depth
+from grasp.camera import RGBD, noisy_depth, view_holes
 from grasp.cell import Cell, top_face
 from synthgen.geometry import (conic_to_ellipse, ellipse_to_polygon, median_rbox, normalize_rbox, polygon_to_rbox,
                                project_circle, project_points, rbox_to_polygon)
@@ -40,6 +41,9 @@ PERCEPTION_MODES = ("detector", "oracle")
 N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
+#: torch threads the cell detects with: its frames come one at a time between physics steps, and on 2 shared
+#: cores a 672x376 frame of the cpu preset took 50 ms on one thread but 0.6-1.2 s on two (machine load 7).
+DETECT_THREADS = 1
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,9 @@ def capture_stream(cell: Cell, depth_noise: str, rng: np.random.Generator, n_fra
     for _ in range(n_frames if colour_frames is None else colour_frames):
         noise = rng.standard_normal(truth.rgb.shape, dtype=np.float32) * COLOUR_NOISE_SIGMA
         colour.append(np.clip(bgr + noise, 0, 255).astype(np.uint8))
-    depth = [noisy_depth(truth, cell.camera, depth_noise, rng, glossy, cell.lighting) for _ in range(n_frames)]
+    holes = view_holes(truth, cell.camera, glossy, cell.lighting) if depth_noise != "none" else None
+    depth = [noisy_depth(truth, cell.camera, depth_noise, rng, glossy, cell.lighting, holes=holes)
+             for _ in range(n_frames)]
     return Stream(truth, tuple(colour), tuple(depth))
 
 
@@ -135,6 +141,15 @@ class OraclePerception:
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         labels = list(oracle_labels(cell, stream.truth).values())
         return [labels for _ in stream.depth_m]
+
+
+def detection_threads(perception: str):
+    """The block runs with ``DETECT_THREADS`` torch threads in detector mode (the oracle imports no torch)."""
+    if perception != "detector":
+        return nullcontext()
+    from detector.detect import torch_threads
+
+    return torch_threads(DETECT_THREADS)
 
 
 class DetectorPerception:
