@@ -6,17 +6,21 @@ same held-out split; writes ``runs/bench/peer.json`` and keeps the peer's weight
 
 1. ``synthgen export DS --format yolo-obb`` (what the peer reads: the same train and val images);
 2. the peer trains in its own virtual environment (:mod:`bench.peer_train`), with the threads
-   Ultralytics picks on the CPU and no data workers;
+   Ultralytics picks on the CPU and no data workers, offline, with its settings in runs/bench/peer-config;
 3. synthgen trains with the same threads (``OMP_NUM_THREADS``) and no data workers (its CPU default)
    for the same budget, with its default recipe;
-4. ``synthgen eval`` scores each on the held-out split ``H`` (default: the split ``bench_detector``
-   renders with another seed and other backgrounds into runs/bench/heldout) -- the peer through
+4. ``synthgen eval`` scores each on the held-out split ``H`` (``--split``, default test; default ``H``: the
+   split ``bench_detector`` renders with another seed and other backgrounds into runs/bench/heldout) -- the peer through
    ``--weights ultralytics:PATH`` (:mod:`detector.ultralytics_peer`), run in the peer's environment,
    both with torch on the CPU and the same threads.
 
 Each stage's command is printed. ``setup.trained_s`` in peer.json records the seconds each training
 took by its own clock: Ultralytics checks its ``time`` budget only now and then (a 1-minute smoke run
-took 81 s), synthgen's stops within its budget. Re-running starts both trainings afresh.
+took 81 s), synthgen's stops within its budget. ``setup.threads`` holds the torch threads each detector
+trained with (the peer's as it reported them, synthgen's as its torch starts under the same environment),
+and ``setup.load_average`` the machine's 1-, 5- and 15-minute load averages as each training ended: the
+two cores are shared, and both figures say how much of them each run had. Re-running starts both
+trainings afresh.
 """
 
 from __future__ import annotations
@@ -40,6 +44,12 @@ def _run(command: list, env: dict | None = None) -> None:
     subprocess.run([str(c) for c in command], check=True, cwd=ROOT, env={**os.environ, **(env or {})})
 
 
+def _torch_threads(env: dict) -> int:
+    """The threads this environment's torch starts with under ``env`` (what ``synthgen train`` uses)."""
+    command = [sys.executable, "-c", "import torch; print(torch.get_num_threads())"]
+    return int(subprocess.run(command, check=True, capture_output=True, text=True, env={**os.environ, **env}).stdout)
+
+
 def _scores(eval_json: Path) -> dict:
     """The five figures peer.json keeps, from an ``eval.json``."""
     m = json.loads(eval_json.read_text())
@@ -50,12 +60,14 @@ def _scores(eval_json: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     from detector.train import parse_duration
+    from synthgen.atomic import write_json
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "demo")
     parser.add_argument("--budget", default="40m")
     parser.add_argument("--peer-python", type=Path, default=ROOT / ".peer-venv" / "bin" / "python")
     parser.add_argument("--heldout", type=Path, default=None)
+    parser.add_argument("--split", choices=("train", "val", "test"), default="test", help="the held-out split")
     parser.add_argument("--img", type=int, default=416)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--out", type=Path, default=OUT)
@@ -77,19 +89,23 @@ def main(argv: list[str] | None = None) -> dict:
     quiet = {"SYNTHGEN_QUIET": "1"}
 
     _run(synthgen + ["export", data, "--format", "yolo-obb"])
+    offline = {"YOLO_OFFLINE": "1", "YOLO_CONFIG_DIR": str(out / "peer-config")}
     _run([args.peer_python, ROOT / "bench" / "peer_train.py", data / "yolo-obb.yaml", peer_dir, budget_s, args.img,
-          args.batch], env={"YOLO_OFFLINE": "1"})
+          args.batch], env=offline)
+    load = {"yolov8n-obb": os.getloadavg()}
     threads = int((peer_dir / "threads.txt").read_text())
+    same_threads = {**quiet, "OMP_NUM_THREADS": str(threads)}
     _run(synthgen + ["train", "--data", data, "--out", ours_dir, "--budget", f"{budget_s:g}s", "--img", args.img,
-                     "--batch", args.batch, "--device", "cpu", "--workers", 0], env={**quiet, "OMP_NUM_THREADS": str(threads)})
-    _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--out", out / "eval-synthgen",
-                     "--device", "cpu"], env={**quiet, "OMP_NUM_THREADS": str(threads)})
+                     "--batch", args.batch, "--device", "cpu", "--workers", 0], env=same_threads)
+    load["synthgen"] = os.getloadavg()
+    _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--split", args.split,
+                     "--out", out / "eval-synthgen", "--device", "cpu"], env=same_threads)
     # synthgen's own eval command (detector.cli), without the CLI's other commands, whose libraries
     # (trimesh, pybullet, ...) the peer's environment lacks
     eval_command = "import sys; from detector.cli import eval_; eval_(sys.argv[1:])"
     _run([args.peer_python, "-c", eval_command, "--weights", f"ultralytics:{peer_dir / 'weights' / 'best.pt'}",
-          "--data", heldout, "--out", out / "eval-peer", "--device", "cpu"],
-         env={**quiet, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": str(ROOT), "YOLO_OFFLINE": "1"})
+          "--data", heldout, "--split", args.split, "--out", out / "eval-peer", "--device", "cpu"],
+         env={**same_threads, **offline, "PYTHONPATH": str(ROOT)})
     import torch
 
     peer_rows = list(csv.DictReader((peer_dir / "results.csv").open()))
@@ -97,10 +113,12 @@ def main(argv: list[str] | None = None) -> dict:
                  "yolov8n-obb": float(peer_rows[-1]["time"]) if peer_rows else None}  # each one's own clock
     result = {"budget_s": budget_s, "synthgen": _scores(out / "eval-synthgen" / "eval.json"),
               "yolov8n-obb": _scores(out / "eval-peer" / "eval.json"),
-              "setup": {"threads": threads, "workers": 0, "img": args.img, "batch": args.batch, "data": str(data),
-                        "heldout": str(heldout), "device": "cpu", "machine_cpus": os.cpu_count(),
-                        "peer_weights": str(peer_dir / "weights"), "trained_s": trained_s}}
-    (out / "peer.json").write_text(json.dumps(result, indent=2) + "\n")
+              "setup": {"threads": {"synthgen": _torch_threads(same_threads), "yolov8n-obb": threads}, "workers": 0,
+                        "img": args.img, "batch": args.batch, "data": str(data),
+                        "heldout": str(heldout), "split": args.split, "device": "cpu", "machine_cpus": os.cpu_count(),
+                        "peer_weights": str(peer_dir / "weights"), "trained_s": trained_s,
+                        "load_average": {name: [round(x, 2) for x in avg] for name, avg in load.items()}}}
+    write_json(out / "peer.json", result)
     print(json.dumps(result, indent=2))
     return result
 

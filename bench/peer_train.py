@@ -2,9 +2,12 @@
 environment by :mod:`bench.peer`; Ultralytics is AGPL-3.0 and never a dependency of synthgen).
 
 ``python bench/peer_train.py DATA.yaml OUT BUDGET_S IMG BATCH``: no pretrained weights (none can be
-downloaded here), no plots (no font downloads), the CPU, data workers 0 (as synthgen's on the CPU);
-Ultralytics picks its own threads on the CPU (``OMP_NUM_THREADS=1``, torch at ``cpu_count - 1``), and
-``OUT/threads.txt`` records the number torch used, for synthgen to train with the same.
+downloaded here), no plots and no font check (its ``check_font`` asks the network for Arial.ttf even
+with ``plots=False``), no settings sync or logger integrations, the CPU, data workers 0 (as synthgen's
+on the CPU); Ultralytics picks its own threads on the CPU (``OMP_NUM_THREADS=1``, torch at
+``cpu_count - 1``), and ``OUT/threads.txt`` records the number torch used, for synthgen to train with
+the same. Run it with ``YOLO_OFFLINE=1`` and ``YOLO_CONFIG_DIR`` set (as :mod:`bench.peer` does), so
+that nothing is looked up online and the user's own Ultralytics settings are neither read nor changed.
 """
 
 from __future__ import annotations
@@ -15,8 +18,12 @@ from pathlib import Path
 
 def main(data: str, out: str, budget_s: str, img: str, batch: str) -> None:
     import torch
-    from ultralytics import YOLO
+    import ultralytics.data.utils
+    from ultralytics import YOLO, settings
 
+    settings.update({"sync": False, **{name: False for name in ("clearml", "comet", "dvc", "mlflow", "raytune",
+                                                                "tensorboard", "wandb")}})
+    ultralytics.data.utils.check_font = lambda *args, **kwargs: None  # only plots use the font: no download
     out_dir = Path(out).resolve()
     model = YOLO("yolov8n-obb.yaml", task="obb")  # the architecture alone: trained from scratch
     threads = []
