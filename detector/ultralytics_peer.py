@@ -37,7 +37,9 @@ class UltralyticsDetector:
             from ultralytics import YOLO
         except ImportError as exc:
             raise UserError(f"--weights {PREFIX}{path} needs Ultralytics, which lives in the peer's virtual "
-                            "environment (.peer-venv, made by make bench-peer): run eval with its python") from exc
+                            "environment (.peer-venv, made by make bench-peer; it lacks the libraries of synthgen's "
+                            "other commands): run eval there as bench/peer.py does, PYTHONPATH=. .peer-venv/bin/python "
+                            "-c 'from detector.cli import eval_; eval_()' --weights ... --data ...") from exc
         if not Path(path).is_file():
             raise UserError(f"--weights {PREFIX}{path}: no such file")
         self.model = YOLO(str(path), task="obb")
