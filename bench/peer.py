@@ -60,7 +60,9 @@ def _scores(eval_json: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     from detector.train import parse_duration
+    from detector.data import load_split
     from synthgen.atomic import write_json
+    from synthgen.errors import UserError
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "demo")
@@ -74,14 +76,23 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     budget_s = parse_duration(args.budget)
     data, out = args.data.resolve(), args.out.resolve()
-    if args.heldout is None:
-        from bench.bench_detector import _heldout
+    try:  # before half an hour of training, not after
+        if not args.peer_python.is_file():
+            raise UserError(f"--peer-python {args.peer_python}: no such file: make the peer's environment with "
+                            "`make .peer-venv/.installed`, or pass its python")
+        if args.heldout is None:
+            from bench.bench_detector import _heldout
 
-        heldout = _heldout()
-        if heldout is None:
-            sys.exit("error: meshes/ is empty, so the held-out split cannot be rendered: run `make dataset` first")
-    else:
-        heldout = args.heldout.resolve()
+            heldout = _heldout()
+            if heldout is None:
+                raise UserError("meshes/ is empty, so the held-out split cannot be rendered: run `make dataset` first")
+        else:
+            heldout = args.heldout.resolve()
+        if not load_split(heldout, args.split):
+            raise UserError(f"--heldout {heldout}: its {args.split} split holds no images: pass --split")
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(UserError.exit_code)
     synthgen = [sys.executable, "-m", "synthgen"]
     peer_dir, ours_dir = out / "peer", out / "synthgen"
     for folder in (peer_dir, ours_dir, out / "eval-peer", out / "eval-synthgen"):
