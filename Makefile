@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench bench-peer train grasp-eval clean
+.PHONY: setup sysdeps dataset test bench bench-peer train-data train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -46,10 +46,11 @@ bench: setup
 ## --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of wall-clock time to which the
 ## schedule, warm-up and decay are fitted.
 TRAIN_IMAGES ?= 3000
-train: setup
+train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
 	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/train -n $(TRAIN_IMAGES) --seed 0 --workers $(WORKERS)
+train: train-data
 	$(BIN)/synthgen train --data datasets/train --preset cpu --out runs/train --resume
 	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/train --split test --out runs/eval
 
@@ -64,8 +65,7 @@ $(PEER_VENV)/.installed:
 	@test -x $(PEER_VENV)/bin/python || $(PYTHON) -m venv $(PEER_VENV)
 	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics click tqdm
 	@touch $@
-bench-peer: setup $(PEER_VENV)/.installed
-	@test -f datasets/train/annotations/instances_train.json || $(MAKE) train
+bench-peer: train-data $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
