@@ -38,14 +38,13 @@ test: setup
 bench: setup
 	$(BIN)/python -m bench
 
-## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds
-## (rendered first, or resumed, by train-data; a fresh 3,000-image render takes a few minutes: the size the training
-## budget is stated for -- whether it beats more epochs of datasets/demo's 300 is not yet measured), then evaluate
-## it beside the classical baseline on its test
-## split (its own renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the
-## budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured recipe (--lr 1e-2,
-## --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of wall-clock time to which the
-## schedule, warm-up and decay are fitted.
+## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds,
+## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for; whether they
+## beat more epochs of datasets/demo's 300 is not yet measured. Then evaluate it beside the classical baseline
+## on its test split (its own renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running
+## resumes, with the budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured
+## recipe (--lr 1e-2, --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of
+## wall-clock time to which the schedule, warm-up and decay are fitted.
 TRAIN_IMAGES ?= 3000
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty

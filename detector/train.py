@@ -15,8 +15,8 @@ iterations to what fits the budget, and re-plans after every step from its recen
 :data:`PACE_STEPS`) and at every epoch's end -- then counting the validation's time too -- until the rate
 decays, so warm-up (at most :data:`WARMUP_SHARE` of the iterations) and decay fall where the budget puts
 them even when the machine's load changes (a plan fixed from the first steps, timed while other work ran,
-once decayed the rate a third of the way into the budget). It stops early, keeping its checkpoints, if the clock runs out first
-(the final validation included). The clock counts everything ``train`` does, set-up included; a resumed
+once decayed the rate a third of the way into the budget). It stops early, keeping its checkpoints, if the
+clock runs out first (the final validation included). The clock counts everything ``train`` does, set-up included; a resumed
 run has the budget's remaining time (the checkpoint records the seconds spent). A budget run's length
 depends on the machine's speed, so only an ``epochs`` run is reproducible to the bit.
 
@@ -90,8 +90,8 @@ class Plan:
     """A run's length in iterations and, for a budget run, its clock (module docstring).
 
     ``total`` is fixed for an epochs run; a budget run has none until it has timed :data:`PROBE_STEPS`
-    steps, and re-plans after each step and at each epoch's end until its rate decays. Under torchrun process 0's clock
-    decides for all (:meth:`go_on`).
+    steps, and re-plans after each step and at each epoch's end until its rate decays. Under torchrun
+    process 0's clock decides for all (:meth:`go_on`).
     """
 
     def __init__(self, total: int | None, budget_s: float | None, spent_s: float, burn_in: int, started: float,

@@ -103,8 +103,8 @@ class Appearance:
     ``hue_shift`` rotates the hue of the object's rendered colours (radians); ``gloss`` in [0, 1] sets the
     material's smoothness (None keeps the mesh's); ``texture_seed`` draws a procedural texture for a
     mesh whose texture is missing (None keeps it plain), and for any mesh when ``retextured`` (texture
-    randomisation: the scan's shape under a random texture, so a detector learns tops, not packages). ``face_gloss`` sets the smoothness of the mesh
-    where it lies on the primitive's labelled faces -- a can's metal lids, a carton's laminated faces --
+    randomisation: the shape under a random texture, so a detector learns tops, not packages).
+    ``face_gloss`` sets the smoothness of the mesh where it lies on the primitive's labelled faces -- a can's metal lids, a carton's laminated faces --
     apart from the rest (None: as the rest); ``sag_m`` and ``squeeze`` dent a box's upward face
     (:func:`synthgen.render.dents.dent_face`; the labels are unchanged).
     """

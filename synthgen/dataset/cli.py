@@ -39,7 +39,7 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--fx", type=float, default=None, help="Focal length in pixels (custom, or override).")
 @click.option("--fy", type=float, default=None, help="Vertical focal length in pixels (defaults to fx).")
 @click.option("--elevation", default="20:90", show_default=True,
-              help="Camera elevation MIN:MAX, degrees above the table (20: a table seen from a chair or a robot's side).")
+              help="Camera elevation MIN:MAX, degrees above the table (from 20: a table seen from beside it).")
 @click.option("--distance", default="0.4:1.2", show_default=True, help="Camera distance MIN:MAX, metres.")
 @click.option("--roll", default="-180:180", show_default=True, help="Camera roll MIN:MAX about its axis, degrees.")
 @click.option("--objects-per-image", default="1:6", show_default=True, help="Objects pasted per image, MIN:MAX.")
@@ -50,8 +50,8 @@ def _size(text: str) -> tuple[int, int]:
               help="Camera and material realism, each drawn per image or render: on, off, or a comma-separated "
                    "list of exposure, white-balance, vignetting, defocus, motion-blur, noise (shot + read), tone "
                    "(contrast, gamma), jpeg (quality 60-95), gloss (glossy lids, laminated cartons), dents (box "
-                   "tops sagging, sides bowed in; labels unchanged), textures (half the renders of a textured "
-                   "scan painted with a random texture: a detector learns tops, not packages).")
+                   "tops sagging, sides bowed in; labels unchanged), textures (half of each object's renders "
+                   "painted with a random texture: a detector learns tops, not packages).")
 @click.option("--no-augment", is_flag=True, help="No camera effects at all (JPEG at a fixed quality); material "
                                                  "effects stay as --realism says.")
 @click.option("--appearance", default="random", show_default=True, help="random (material jitter) | fixed.")

@@ -15,7 +15,7 @@ from synthgen.scene import Appearance
 
 #: ``--appearance fixed``: the mesh as scanned.
 FIXED_APPEARANCE = Appearance()
-#: Share of a textured object's renders that ``--realism textures`` paints with a procedural texture. Faithful
+#: Share of an object's renders that ``--realism textures`` paints with a procedural texture. Faithful
 #: textures alone taught a detector nine packages, not tops: trained on nine textured YCB scans it found 0 of
 #: 220 real tops, against 48 for the 14 procedural demo objects (issue 13's A/B, same recipe and budget).
 RETEXTURE_SHARE = 0.5
