@@ -32,9 +32,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
-from detector.detect import Detection, draw, load
+from detector.detect import Detection, draw, load, torch_threads
 from detector.tracking import TrackedDetection, Tracker
 from synthgen import atomic
 from synthgen.c_output import c_output_silenced
@@ -161,32 +160,31 @@ def detect_video(source: str | Path, weights: str | Path, out: str | Path = "run
     if not 0.0 <= conf <= 1.0:
         raise UserError(f"--conf {conf:g} is a score threshold and must lie in [0, 1], e.g. 0.25")
     out = output_folder(out)
-    threads_before = torch.get_num_threads()
     capture, name, live = open_source(source)
     try:
         cores = len(os.sched_getaffinity(0))
         workers = workers or min(cores, MAX_WORKERS)
-        torch.set_num_threads(threads or max(1, cores // workers))  # before load: an ONNX session takes it too
-        detector = load(weights, device, conf=conf, rect=True)
-        ok, first = capture.read()
-        if not ok:
-            raise UserError(f"{source}: no frame could be read (an empty or damaged video, or a camera without "
-                            "a picture); check it plays, e.g. with `ffprobe`")
-        fps_in = capture.get(cv2.CAP_PROP_FPS)
-        fps_in = float(fps_in) if fps_in and 1.0 <= fps_in <= 1000.0 else CAMERA_FPS
-        total = None if live else int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None
-        if total is not None and max_frames is not None:
-            total = min(total, max_frames)
-        out = Path(out)
-        with atomic.atomic_path(out / f"{name}.mp4") as tmp:
-            h, w = first.shape[:2]
-            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*FOURCC), fps_in, (w, h))
-            if not writer.isOpened():
-                raise UserError(f"cannot write {out / name}.mp4: OpenCV has no {FOURCC} encoder here; "
-                                "install an opencv-python build with FFmpeg")
-            records, result = _run(detector, capture, live, first, max_frames, writer, tracker or Tracker(),
-                                   fps_in, total, name, workers)
-            writer.release()
+        with torch_threads(threads or max(1, cores // workers)):  # before load: an ONNX session takes it too
+            detector = load(weights, device, conf=conf, rect=True)
+            ok, first = capture.read()
+            if not ok:
+                raise UserError(f"{source}: no frame could be read (an empty or damaged video, or a camera "
+                                "without a picture); check it plays, e.g. with `ffprobe`")
+            fps_in = capture.get(cv2.CAP_PROP_FPS)
+            fps_in = float(fps_in) if fps_in and 1.0 <= fps_in <= 1000.0 else CAMERA_FPS
+            total = None if live else int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+            if total is not None and max_frames is not None:
+                total = min(total, max_frames)
+            out = Path(out)
+            with atomic.atomic_path(out / f"{name}.mp4") as tmp:
+                h, w = first.shape[:2]
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*FOURCC), fps_in, (w, h))
+                if not writer.isOpened():
+                    raise UserError(f"cannot write {out / name}.mp4: OpenCV has no {FOURCC} encoder here; "
+                                    "install an opencv-python build with FFmpeg")
+                records, result = _run(detector, capture, live, first, max_frames, writer, tracker or Tracker(),
+                                       fps_in, total, name, workers)
+                writer.release()
         json_path = out / f"{name}.json"
         atomic.write_json(json_path, {
             "source": str(source), "weights": str(weights), "width": w, "height": h, "source_fps": fps_in,
@@ -196,7 +194,6 @@ def detect_video(source: str | Path, weights: str | Path, out: str | Path = "run
             "frames": records}, indent=None)
     finally:
         capture.release()
-        torch.set_num_threads(threads_before)
     return VideoResult(out / f"{name}.mp4", json_path, result["frames"], result["seconds"], result["fps"],
                        result["dropped"], result["tracks"])
 

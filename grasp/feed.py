@@ -33,7 +33,7 @@ from grasp.scenery import Scenery
 from grasp.camera import CellLighting
 from grasp.trials import (Attempt, Look, Recorder, attempt_pick, glossy, in_place, place_distractors, rest_poses,
                           tipping_angle_deg)
-from synthgen.geometry import polygon_iou
+from synthgen.geometry import convex_overlap
 
 EPISODES = 4
 OBJECTS_PER_EPISODE = 10
@@ -93,7 +93,7 @@ class Person:
             path = [T] if k != self.slid else [_posed(T_rest, yaw, xy - f * stop * direction)
                                                  for f in np.linspace(0.0, 1.0, 8)]  # the slide's way, clear too
             if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(
-                    polygon_iou(_grown(footprint(obj.primitive, P), 0.03), t) > 0 for P in path for t in taken):
+                    convex_overlap(_grown(footprint(obj.primitive, P), 0.03), t) for P in path for t in taken):
                 continue
             if not in_place(cell, obj, _posed(T_rest, yaw, xy)):
                 continue

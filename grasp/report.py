@@ -186,7 +186,8 @@ def setting_line(key: dict) -> str:
     if tuned:
         conf = ", ".join(f"{shape} {t:.2f}" for shape, t in tuned["conf"].items())
         parts.append(f"detector thresholds {conf}, tuned on seeds {', '.join(map(str, tuned['tuning_seeds']))} "
-                     f"(F1 of seen faces {', '.join(f'{v:.3f}' for v in tuned['f1'].values())})")
+                     f"(F1 of seen faces on the tuning seeds, not held out: "
+                     f"{', '.join(f'{v:.3f}' for v in tuned['f1'].values())})")
     return "; ".join(parts) + "."
 
 
