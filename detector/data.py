@@ -88,16 +88,20 @@ def read_image(path: Path) -> np.ndarray:
                         "which renders missing images again (delete a broken one first)") from None
 
 
-def letterbox_matrix(width: int, height: int, size: int) -> np.ndarray:
-    """The similarity (2x3) that scales an image's longer side to ``size`` and centres it on a square canvas."""
+def letterbox_matrix(width: int, height: int, size: int, canvas: tuple[int, int] | None = None) -> np.ndarray:
+    """The similarity (2x3) that scales an image's longer side to ``size`` and centres it on a canvas of
+    ``canvas`` = (width, height) px, by default the ``size`` square."""
     scale = size / max(width, height)
-    centre_in, centre_out = np.array([width - 1, height - 1]) / 2, np.full(2, (size - 1) / 2)
+    canvas_w, canvas_h = canvas or (size, size)
+    centre_in, centre_out = np.array([width - 1, height - 1]) / 2, np.array([canvas_w - 1, canvas_h - 1]) / 2
     return affine_similarity(scale, 0.0, centre_out - scale * centre_in)
 
 
-def warp(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
-    """The image mapped by ``A`` onto a ``size`` x ``size`` canvas, uncovered pixels grey."""
-    return cv2.warpAffine(image, np.asarray(A, dtype=np.float64)[:2], (size, size), flags=cv2.INTER_LINEAR,
+def warp(image: np.ndarray, A: np.ndarray, canvas: int | tuple[int, int]) -> np.ndarray:
+    """The image mapped by ``A`` onto a canvas of ``canvas`` px (a square side, or (width, height)),
+    uncovered pixels grey."""
+    size = (canvas, canvas) if isinstance(canvas, (int, np.integer)) else tuple(canvas)
+    return cv2.warpAffine(image, np.asarray(A, dtype=np.float64)[:2], size, flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 3)
 
 

@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 import torch
 
-from detector.data import PAD_VALUE, prepare
+from detector.data import letterbox_matrix, prepare, warp
 from detector.model import ModelConfig, RotatedDetector, decode
 from synthgen import atomic
 from synthgen.errors import UserError, output_folder, warn
-from synthgen.geometry import affine_similarity, normalize_rbox, rotated_nms, transform_rbox
+from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
 from synthgen.pictures import IMAGE_SUFFIXES, SHAPE_COLOURS_BGR, PictureError, image_files, read_picture, write_png
 
 GREEN = (0, 255, 0)  # BGR, the score text
@@ -99,11 +99,9 @@ def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray
     """
     h, w = image.shape[:2]
     scale = size / max(w, h)
-    cw, ch = (int(np.ceil(scale * n / 32) * 32) for n in (w, h))
-    A = affine_similarity(scale, 0.0, np.array([cw - 1, ch - 1]) / 2 - scale * np.array([w - 1, h - 1]) / 2)
-    canvas = cv2.warpAffine(image, A, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                            borderValue=(PAD_VALUE,) * 3)
-    return canvas, A
+    canvas = tuple(int(np.ceil(scale * n / 32) * 32) for n in (w, h))
+    A = letterbox_matrix(w, h, size, canvas)
+    return warp(image, A, canvas), A
 
 
 class Detector:
