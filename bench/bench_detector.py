@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from bench import Row
+from bench.untrained import untrained_model
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "runs" / "train" / "best.pt"
@@ -36,15 +37,13 @@ def _rate(fn, seconds: float = 3.0, warmup: int = 2) -> float:
 
 def _model_rows(threads: int) -> list[Row]:
     from detector.detect import Detector
-    from detector.model import CLASS_NAMES, RotatedDetector, preset_config
+    from detector.model import CLASS_NAMES
 
     torch.set_num_threads(threads)
     rows = []
     image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
     for preset in ("cpu", "paper"):
-        config = preset_config(preset, SIZE)
-        anchors = torch.tensor([[60.0, 40.0, a] for a in config.angles] * config.num_sizes)
-        model = RotatedDetector(config, anchors).eval()
+        model = untrained_model(preset, SIZE).eval()
         x = torch.rand(1, 3, SIZE, SIZE)
         with torch.inference_mode():
             fwd = _rate(lambda: model(x), seconds=3.0 if preset == "cpu" else 6.0, warmup=1)

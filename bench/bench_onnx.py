@@ -15,25 +15,10 @@ import numpy as np
 import torch
 
 from bench import Row
+from bench.untrained import untrained_checkpoint
 
 SIZE = 416
 FRAMES = 40
-
-
-def _checkpoint(folder: Path) -> Path:
-    """An untrained cpu-preset checkpoint: its confidences start at 0.01, so nothing reaches NMS and the
-    rows compare the runtimes alone (NMS, the same code for both: bench_detector)."""
-    from detector.model import CLASS_NAMES, RotatedDetector, preset_config
-
-    config = preset_config("cpu", SIZE)
-    anchors = torch.tensor([[60.0, 40.0, a] for a in config.angles] * config.num_sizes)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(0)
-        model = RotatedDetector(config, anchors)
-    path = folder / "cpu.pt"
-    torch.save({"model": model.state_dict(), "config": config.to_json(), "anchors": anchors,
-                "class_names": list(CLASS_NAMES)}, path)
-    return path
 
 
 def _rows(weights: Path, threads: int) -> list[Row]:
@@ -66,7 +51,7 @@ def run() -> list[Row]:
     from detector.onnx_model import export_onnx
 
     with tempfile.TemporaryDirectory() as tmp:
-        weights = _checkpoint(Path(tmp))
+        weights = untrained_checkpoint(Path(tmp), size=SIZE)  # nothing reaches NMS: the runtimes alone
         export_onnx(weights)
         x = torch.rand(1, 3, SIZE, SIZE)
         with torch.inference_mode():

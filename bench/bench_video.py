@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from bench import Row
+from bench.untrained import untrained_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "runs" / "train" / "best.pt"
@@ -52,14 +53,8 @@ def write_clip(path: Path, n: int = FRAMES, seed: int = 0) -> None:
 def _weights() -> tuple[str, str]:
     if CHECKPOINT.is_file():
         return str(CHECKPOINT), "trained checkpoint runs/train/best.pt"
-    from detector.model import PRESETS, RotatedDetector
-
-    config = PRESETS["cpu"]
-    anchors = torch.tensor([[60.0, 40.0, a] for a in config.angles] * config.num_sizes)
-    path = Path(tempfile.mkdtemp()) / "random.pt"
-    torch.save({"model": RotatedDetector(config, anchors).state_dict(), "config": config.to_json(),
-                "anchors": anchors, "class_names": ["ellipse", "rectangle"]}, path)
-    return str(path), "random weights (no runs/train/best.pt): no detections to draw or track"
+    return (str(untrained_checkpoint(Path(tempfile.mkdtemp()))),
+            "random weights (no runs/train/best.pt): no detections to draw or track")
 
 
 def _ms(fn, n: int = 30) -> tuple[float, float]:
