@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from detector.data import load_split, read_image
 from detector.detect import Detection, load
@@ -30,7 +29,7 @@ from detector.plots import line_chart
 from synthgen.pictures import write_png
 from synthgen.atomic import write_json
 from synthgen.errors import UserError, output_folder
-from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_matrix, rbox_iou_matrix
+from synthgen.geometry import angle_diff_deg, angle_period, shape_iou_matrix
 from synthgen.progress import progress
 
 IOU_THRESHOLDS = tuple(np.round(np.arange(0.5, 0.951, 0.05), 2))
@@ -40,8 +39,7 @@ def iou_matrix(shape: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, M) IoU of rboxes ``a`` with ``b`` as shapes of kind ``shape``."""
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
-    fn = ellipse_iou_matrix if shape == "ellipse" else rbox_iou_matrix
-    return fn(torch.from_numpy(np.asarray(a, np.float64)), torch.from_numpy(np.asarray(b, np.float64))).numpy()
+    return shape_iou_matrix(np.asarray(a, np.float64), np.asarray(b, np.float64), shape).numpy()
 
 
 def average_precision(tp: np.ndarray, n_gt: int) -> tuple[float, np.ndarray, np.ndarray]:

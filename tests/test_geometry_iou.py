@@ -243,6 +243,17 @@ def test_rotated_nms_edge_cases():
         g.rotated_nms(boxes, torch.tensor([0.1, 0.9]), 0.5)
 
 
+def test_shape_iou_matrix_takes_each_shapes_own_iou():
+    a = np.array([[50.0, 50.0, 40.0, 20.0, 10.0]])
+    b = np.array([[58.0, 54.0, 36.0, 24.0, -20.0], [200.0, 50.0, 40.0, 20.0, 0.0]])
+    for shape, numpy_iou in (("rectangle", g.rbox_iou), ("ellipse", g.ellipse_iou)):  # the float64 one-pair kernels
+        got = g.shape_iou_matrix(a, b, shape).numpy()
+        np.testing.assert_allclose(got, [[numpy_iou(a[0], b[0]), 0.0]], atol=1e-6)
+    assert abs(g.rbox_iou(a[0], b[0]) - g.ellipse_iou(a[0], b[0])) > 0.02  # the pair tells the shapes apart
+    with pytest.raises(ValueError):
+        g.shape_iou_matrix(a, b, "triangle")
+
+
 def test_convex_overlap_is_a_positive_polygon_iou_without_clipping():
     rng = np.random.default_rng(3)
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])

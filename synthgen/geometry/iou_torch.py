@@ -227,6 +227,15 @@ def _ellipse(n):
     return _Shape(lambda a, b: _ellipse_intersection_area(a, b, n), area, half_extent)
 
 
+def _shape(name, n):
+    """The IoU kernels of the named shape: "rectangle", or "ellipse" with ``n`` arcs (the one dispatch on it)."""
+    if name == "rectangle":
+        return _rectangle()
+    if name == "ellipse":
+        return _ellipse(n)
+    raise ValueError(f"shape must be 'rectangle' or 'ellipse', got {name!r}")
+
+
 def _pairwise(a, b, shape):
     """IoU of ``a[k]`` with ``b[k]``, in chunks that bound memory."""
     out = a.new_zeros(a.shape[0])
@@ -292,8 +301,7 @@ def rbox_iou_pairwise(a, b):
 
 def rbox_iou_matrix(a, b):
     """IoU ``(N, M)`` of every rotated rectangle of ``a (N, 5)`` with every one of ``b (M, 5)``."""
-    a = _as_rboxes(a, "a")
-    return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), _rectangle())
+    return shape_iou_matrix(a, b, "rectangle")
 
 
 def ellipse_iou_pairwise(a, b, n=64):
@@ -303,15 +311,15 @@ def ellipse_iou_pairwise(a, b, n=64):
 
 def ellipse_iou_matrix(a, b, n=64):
     """IoU ``(N, M)`` of every ellipse of ``a (N, 5)`` with every one of ``b (M, 5)``; ``n`` arcs (see above)."""
+    return shape_iou_matrix(a, b, "ellipse", n)
+
+
+def shape_iou_matrix(a, b, shape, n=64):
+    """IoU ``(N, M)`` of rboxes ``a (N, 5)`` and ``b (M, 5)`` as the named shape, "rectangle" or "ellipse"
+    (``n`` arcs for an ellipse)."""
+    spec = _shape(shape, n)
     a = _as_rboxes(a, "a")
-    return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), _ellipse(n))
-
-
-def shape_iou_matrix(a, b, shape):
-    """IoU ``(N, M)`` of rboxes ``a (N, 5)`` and ``b (M, 5)`` as the named shape, "rectangle" or "ellipse"."""
-    if shape not in ("rectangle", "ellipse"):
-        raise ValueError(f"shape must be 'rectangle' or 'ellipse', got {shape!r}")
-    return (ellipse_iou_matrix if shape == "ellipse" else rbox_iou_matrix)(a, b)
+    return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), spec)
 
 
 def rotated_nms(rboxes, scores, iou_threshold, shape="rectangle", block=256):
@@ -325,12 +333,7 @@ def rotated_nms(rboxes, scores, iou_threshold, shape="rectangle", block=256):
     if it survives, against the rest. A bounding-box bound on the IoU keeps pairs that cannot exceed
     the threshold from the kernel. ``shape`` is ``"rectangle"`` or ``"ellipse"``; run it per class.
     """
-    if shape == "rectangle":
-        spec = _rectangle()
-    elif shape == "ellipse":
-        spec = _ellipse(32)
-    else:
-        raise ValueError(f"shape must be 'rectangle' or 'ellipse', got {shape!r}")
+    spec = _shape(shape, 32)
     boxes = _as_rboxes(rboxes, "rboxes")
     scores = torch.as_tensor(scores, device=boxes.device)
     if scores.shape != boxes.shape[:1]:
