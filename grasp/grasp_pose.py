@@ -133,10 +133,10 @@ def top_plane_normal(pts_world: np.ndarray, inside: np.ndarray, top_z: float) ->
     return n if MIN_TOP_TILT_DEG <= tilt <= MAX_TOP_TILT_DEG else up
 
 
-def median_depth(depths: tuple[np.ndarray, ...], step: int = 1) -> np.ndarray:
-    """Per pixel (every ``step``-th in each direction) the median of the frames' valid depths (> 0), NaN where
-    none has one: ``np.nanmedian`` over the frames, by one sort (its masked-array path took 6 times as long)."""
-    stack = np.stack([d[::step, ::step] for d in depths]).astype(np.float64)
+def median_depth(depths: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Per pixel the median of the frames' valid depths (> 0), NaN where none has one: ``np.nanmedian`` over
+    the frames, by one sort (its masked-array path took 6 times as long)."""
+    stack = np.stack(depths).astype(np.float64)
     stack[stack <= 0] = np.nan
     ordered = np.sort(stack, axis=0)  # NaN last
     n = np.count_nonzero(stack == stack, axis=0)
@@ -145,14 +145,14 @@ def median_depth(depths: tuple[np.ndarray, ...], step: int = 1) -> np.ndarray:
     return (lower + upper) / 2  # NaN where n = 0: both are NaN
 
 
-def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], top_z: float,
+def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: float,
                    detected_xy: np.ndarray) -> np.ndarray | None:
     """The top face's outline (4, 2) in world xy refit from depth, or None when depth cannot tell.
 
-    What: the per-pixel median depth of the frames is deprojected; a plane is fitted to the points of
-    the seen face (:func:`top_plane_normal`: level for a box on the table, tilted for one leaning on
-    a neighbour); the pixels within ``PLANE_TOLERANCE`` of it and connected to the centre pixel are the
-    top face; their rays cut that plane, and the minimum-area rectangle of those points seen from above
+    What: the per-pixel median depth of the frames (``median_m``, :func:`median_depth`) is deprojected; a plane
+    is fitted to the points of the seen face (:func:`top_plane_normal`: level for a box on the table, tilted for
+    one leaning on a neighbour); the pixels within ``PLANE_TOLERANCE`` of it and connected to the centre pixel
+    are the top face; their rays cut that plane, and the minimum-area rectangle of those points seen from above
     (grown by one pixel's footprint, as pixel centres stop half a pixel short of each edge) is the face.
     Why: the detector's rectangle angle is off by 13-21 degrees on average and its box may cover only
     part of a large face; a wrong yaw or size makes the fingers close on a corner or miss. The depth
@@ -161,11 +161,10 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     detected face (it leaked into something of the same height), or less than ``MIN_REFIT_SHARE`` of it
     (a fragment between the holes of a glossy top).
     """
-    depth = median_depth(depths)
-    H, W = depth.shape
-    v, u = np.nonzero(np.isfinite(depth))
+    H, W = median_m.shape
+    v, u = np.nonzero(np.isfinite(median_m))
     uv = np.stack([u, v], axis=1).astype(np.float64)
-    pts = deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u])
+    pts = deproject_points(camera.K, camera.T_world_cam, uv, median_m[v, u])
     core = np.zeros((H, W), np.uint8)  # the seen face shrunk to 70 % about its centre: its own pixels
     outline = seen.rbox[:2] + 0.7 * (face_polygon_px(seen) - seen.rbox[:2])
     cv2.fillPoly(core, [np.round(outline * 4).astype(np.int32)], 1, shift=2)
@@ -195,8 +194,11 @@ def refit_top_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], t
     return rbox_to_polygon(rbox)
 
 
-def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], refit: bool = True) -> Face3D | None:
+def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], median_m: np.ndarray,
+                refit: bool = True) -> Face3D | None:
     """The face in the world from its centre pixel and depth (see the module docstring), or None.
+
+    ``median_m`` is ``median_depth(depths)``, computed once per look for all its faces and its height map.
 
     None too when the "face" lies on the table (below ``MIN_TOP_HEIGHT``): a false detection.
     ``refit=False`` keeps a rectangle's detected outline (to show what the detector alone contributes).
@@ -209,7 +211,7 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], refi
         return None
     poly = ray_plane_points(camera.K, camera.T_world_cam, face_polygon_px(seen), top_z)[:, :2]
     if seen.shape == "rectangle" and refit:
-        refitted = refit_top_face(camera, seen, depths, top_z, poly)
+        refitted = refit_top_face(camera, seen, median_m, top_z, poly)
         poly = poly if refitted is None else refitted
     fit = polygon_to_rbox(poly)  # world xy metres; centre = area centroid
     if seen.shape == "ellipse":
@@ -244,9 +246,10 @@ class HeightMap:
     points: np.ndarray
 
     @classmethod
-    def from_depth(cls, camera: Camera, depths: tuple[np.ndarray, ...], step: int = 2) -> "HeightMap":
-        """Every ``step``-th pixel in each direction (the fingers are wider than 2 pixels' footprint)."""
-        depth = median_depth(depths, step)
+    def from_depth(cls, camera: Camera, median_m: np.ndarray, step: int = 2) -> "HeightMap":
+        """From the frames' per-pixel median depth (:func:`median_depth`), every ``step``-th pixel in each
+        direction (the fingers are wider than 2 pixels' footprint)."""
+        depth = median_m[::step, ::step]
         v, u = np.nonzero(np.isfinite(depth))
         uv = np.stack([u, v], axis=1).astype(np.float64) * step
         return cls(deproject_points(camera.K, camera.T_world_cam, uv, depth[v, u]))

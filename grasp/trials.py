@@ -38,7 +38,7 @@ from grasp.cell import HOME_Q, Cell, SimObject, face_extent, top_down_tcp, top_f
 from grasp.clutter import dense_layout
 from grasp.scenery import DISTRACTORS_PER_TRIAL, Scenery
 from grasp.grasp_pose import (ENOUGH_CLEARANCE, MIN_CLEARANCE, GraspPlan, HeightMap, distinct_faces, locate_face,
-                              plan_grasp)
+                              median_depth, plan_grasp)
 from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels
 from synthgen.errors import UserError
 from synthgen.geometry import angle_diff_deg, convex_overlap, project_points
@@ -354,12 +354,14 @@ def clearable(cell: Cell, uids: list[int]) -> bool:
     try:
         for _ in range(len(uids)):
             frame = cell.capture()
+            depths = (frame.depth_m,)
+            median_m = median_depth(depths)
             faces = {}
             for uid, lab in oracle_labels(cell, frame).items():
-                face = locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 1), (frame.depth_m,))
+                face = locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 1), depths, median_m)
                 if face is not None:
                     faces[uid] = face
-            heights = HeightMap.from_depth(cell.camera, (frame.depth_m,))
+            heights = HeightMap.from_depth(cell.camera, median_m)
             plans = {uid: plan_grasp(cell, f, heights) for uid, f in faces.items()}
             free = {uid: p for uid, p in plans.items() if not isinstance(p, str) and p.clearance >= MIN_CLEARANCE}
             if not free:
@@ -411,11 +413,12 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     recorder.top(look.colour_bgr, seen)
     if not seen:
         return row(False, "not detected")
-    faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, perception.refit) for s in seen)
-                            if f is not None])
+    median_m = median_depth(look.depth_m)  # once for every face and the height map
+    faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, median_m, perception.refit)
+                                        for s in seen) if f is not None])
     if not faces:
         return row(False, "pose error", "no valid depth on any seen face")
-    heights = HeightMap.from_depth(cell.camera, look.depth_m)
+    heights = HeightMap.from_depth(cell.camera, median_m)
     plans = [p for p in (plan_grasp(cell, f, heights) for f in faces) if not isinstance(p, str)]
     if not plans:
         return row(False, "unreachable", "no face has a grasp with IK solutions that the gripper spans")
@@ -511,7 +514,13 @@ def clutter_seed(seed: int, group: int) -> list[int]:
 def check_layout(cell: Cell, objects: list[SimObject], trial_seed: list[int], clutter: bool,
                  scenery: Scenery | None = None) -> None:
     """Draw a trial's scene from a fresh generator of its seed, as the trial will (UserError when no layout
-    fits): ``grasp eval`` checks every pending trial so before running any, and writes nothing when one fails."""
+    fits): ``grasp eval`` checks every pending trial so before running any, and writes nothing when one fails.
+
+    The trial then draws its scene again rather than reusing this one: each check resets the pybullet world
+    (:meth:`grasp.cell.Cell.reset`), so a checked scene lasts only until the next check; reuse would mean one
+    live world per pending trial (140 in the full protocol) and the generator's state after the draw carried
+    into the trial. The twice-drawn scenes are paid once: other settings skip the check
+    (:func:`grasp.evaluate.laid_out`)."""
     populate(cell, objects, np.random.default_rng(trial_seed), clutter, scenery)
 
 

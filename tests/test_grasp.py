@@ -153,7 +153,7 @@ def test_face_location_is_robust_to_depth_holes(cell, objects):
     (label,) = oracle_labels(cell, stream.truth).values()
     rng = np.random.default_rng(5)
     holed = tuple(np.where(rng.random(d.shape) < 0.6, 0.0, d).astype(np.float32) for d in stream.depth_m)
-    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), holed)
+    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), holed, median_depth(holed))
     assert np.linalg.norm(face.centre_world - [0.48, -0.06, 0.10]) < 2e-3
     assert abs(face.width - 0.066) < 2e-3
     assert uid in cell.placed
@@ -170,13 +170,14 @@ def test_depth_refit_corrects_a_detection_rotated_20_degrees(cell, objects):
     cell.add_object(objects["box"], T)  # 0.15 x 0.07 x 0.09 m
     stream = capture_stream(cell, "none", np.random.default_rng(6), colour_frames=1)
     (label,) = oracle_labels(cell, stream.truth).values()
+    median_m = median_depth(stream.depth_m)
     for error_deg in (20.0, -20.0):
         rbox = label.rbox + [0, 0, -0.2 * label.rbox[2], 0, error_deg]
-        face = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m)
+        face = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m, median_m)
         assert abs(angle_diff_deg(np.degrees(face.short_axis_yaw), 35.0 + 90.0)) < 2.0
         assert np.linalg.norm(face.centre_world - [0.50, 0.05, 0.09]) < 3e-3
         assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15) < 5e-3
-        kept = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m, refit=False)
+        kept = locate_face(cell.camera, Seen("rectangle", rbox, 1.0, 10), stream.depth_m, median_m, refit=False)
         assert abs(abs(angle_diff_deg(np.degrees(kept.short_axis_yaw), 35.0 + 90.0)) - 20.0) < 4.0  # as detected
 
 
@@ -256,4 +257,3 @@ def test_median_depth_is_nanmedian_over_the_frames_of_valid_depth():
         with pytest.warns(RuntimeWarning):
             expected = np.nanmedian(stack, axis=0)
         np.testing.assert_array_equal(median_depth(depths), expected)
-        np.testing.assert_array_equal(median_depth(depths, 3), expected[::3, ::3])

@@ -10,7 +10,7 @@ import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import HeightMap, grasp_room, locate_face, plan_grasp
+from grasp.grasp_pose import HeightMap, grasp_room, locate_face, median_depth, plan_grasp
 from grasp.perception import OraclePerception, Seen, capture_stream, oracle_labels
 from grasp.scenery import Scenery, distractor_meshes
 from grasp.trials import Recorder, attempt_pick, populate
@@ -64,8 +64,10 @@ def test_planner_keeps_the_fingers_off_a_touching_taller_neighbour(cell):
     cell.settle(0.3)
     stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
     labels = oracle_labels(cell, stream.truth)
-    heights = HeightMap.from_depth(cell.camera, stream.depth_m)
-    face = {u: locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 10), stream.depth_m) for u, lab in labels.items()}
+    median_m = median_depth(stream.depth_m)
+    heights = HeightMap.from_depth(cell.camera, median_m)
+    face = {u: locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 10), stream.depth_m, median_m)
+            for u, lab in labels.items()}
     # Closing across the low box puts a finger on the tall box's side: nowhere to go.
     for yaw in (face[a].short_axis_yaw, face[a].short_axis_yaw + np.pi):
         assert grasp_room(cell, face[a], heights.around(face[a]), yaw, face[a].width + 0.04)[1] < 0
@@ -149,7 +151,8 @@ def test_a_leaning_box_top_is_refit_on_its_tilted_plane(cell):
     uid = cell.add_object(box, T)  # posed, not simulated: the capture sees it as placed
     stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
     (label,) = oracle_labels(cell, stream.truth).values()
-    face = locate_face(cell.camera, Seen("rectangle", label.rbox, 1.0, 10), stream.depth_m)
+    face = locate_face(cell.camera, Seen("rectangle", label.rbox, 1.0, 10), stream.depth_m,
+                       median_depth(stream.depth_m))
     assert abs(angle_diff_deg(np.degrees(face.short_axis_yaw), 0.0)) < 3.0  # across the 7 cm side, not along
     assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15 * np.cos(np.radians(18))) < 8e-3
     top = cell.object_pose(uid)[:3, :3] @ [0, 0, 0.05] + cell.object_pose(uid)[:3, 3]
