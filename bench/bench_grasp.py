@@ -1,4 +1,5 @@
-"""Grasp cell speed: simulation steps per second, camera frames, IK, and seconds per trial.
+"""Grasp cell speed: simulation steps per second, camera frames, the per-pixel median depth of a look, IK, and
+seconds per trial.
 
 Uses the mesh library in ``meshes/`` when it holds graspable objects, else exact primitives.
 """
@@ -6,6 +7,7 @@ Uses the mesh library in ``meshes/`` when it holds graspable objects, else exact
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ import numpy as np
 from bench import Row
 from grasp import cell as cl
 from grasp import ik
+from grasp.grasp_pose import median_depth
 from grasp.perception import OraclePerception
 from grasp.trials import Recorder, graspable, populate, run_clutter, run_single
 from synthgen.errors import UserError
@@ -30,6 +33,32 @@ def _objects() -> tuple[list[cl.SimObject], str]:
             cl.primitive_object("jar", "cylinder", (0.045, 0.08)),
             cl.primitive_object("box", "box", (0.15, 0.07, 0.09)),
             cl.primitive_object("flat", "box", (0.12, 0.09, 0.05))], "primitives"
+
+
+def _median_depth_row(cell: cl.Cell) -> Row:
+    """The per-pixel median of a look's 10 depth frames (30 % holes) by :func:`median_depth` against
+    ``np.nanmedian``, which it replaces."""
+    rng = np.random.default_rng(3)
+    shape = (cell.camera.height, cell.camera.width)
+    depths = tuple(np.where(rng.random(shape) < 0.3, 0.0, rng.uniform(0.4, 0.9, shape)).astype(np.float32)
+                   for _ in range(10))
+
+    def nanmedian():
+        stack = np.stack(depths).astype(np.float64)
+        stack[stack <= 0] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # pixels no frame has depth at
+            return np.nanmedian(stack, axis=0)
+
+    ms = {}
+    for name, fn in (("ours", lambda: median_depth(depths)), ("nanmedian", nanmedian)):
+        fn()
+        t0 = time.process_time()  # CPU time: one thread either way, and it moves less with the machine's load
+        for _ in range(5):
+            fn()
+        ms[name] = (time.process_time() - t0) / 5 * 1000
+    return Row(f"per-pixel median depth of 10 frames, {shape[1]}x{shape[0]}", ms["ours"], "CPU ms",
+               f"np.nanmedian: {ms['nanmedian']:.0f} ms ({ms['nanmedian'] / ms['ours']:.1f}x); once per look")
 
 
 def run() -> list[Row]:
@@ -55,6 +84,7 @@ def run() -> list[Row]:
     for _ in range(5):
         cell.capture()
     rows.append(Row("RGB-D frame, 672x376", (time.perf_counter() - t0) / 5 * 1000, "ms", "TinyRenderer, CPU"))
+    rows.append(_median_depth_row(cell))
 
     # IK: closed form vs pybullet's iterative solver on the same top-down targets.
     rng = np.random.default_rng(2)

@@ -53,7 +53,7 @@ def torch_threads(n: int):
 
     Why: a detector called one frame at a time between other work (the grasp cell's physics and
     rendering) gains little from a second thread, and on a machine whose cores are shared OpenMP's
-    waiting threads make a frame ten times slower (see :mod:`detector.video`).
+    waiting threads made a frame about ten times slower (measured once, see :mod:`detector.video`).
     """
     before = torch.get_num_threads()
     torch.set_num_threads(n)
@@ -95,7 +95,8 @@ def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray
     canvas of multiples of 32 that holds it; and the similarity (2x3) from image to canvas px.
 
     Why: a 640x480 frame fills only 416x312 of the 416x416 square; the network is fully convolutional,
-    so the rectangular 416x320 canvas sees the objects at the trained scale and costs 23 % less.
+    so the rectangular 416x320 canvas sees the objects at the trained scale with 23 % fewer pixels
+    (``python -m bench video`` times the network on both).
     """
     h, w = image.shape[:2]
     scale = size / max(w, h)

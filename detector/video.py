@@ -6,17 +6,18 @@ the frame count and the frames per second reached). ``NAME`` is the file's stem,
 
 Four stages overlap on the cores: a reader thread decodes frames, a pool of detection threads runs the
 network on consecutive frames at once, the caller's thread tracks them in frame order
-(:class:`~detector.tracking.Tracker`), a writer thread draws and encodes (OpenCV and torch release the
-GIL while they work). A file is read frame by frame, none skipped; a camera is live, so the reader keeps
-only the newest frame and counts those the detector was too slow for. The network runs on the
-rectangular letterbox (:func:`detector.detect.rect_letterbox`), by onnxruntime when the checkpoint has an
-up-to-date export (``synthgen export-model W.pt --onnx``: 23 against 29 ms of CPU per 416x320 frame). Why frames in parallel, each with one
-torch thread on 2 cores, rather than one frame on 2 threads: OpenMP's threads spin while they wait for
-each other, and when the reader and writer (or any other work) take a core from them a frame costs ten
-times as long -- on 2 shared cores, 3.3 FPS with 2 torch threads against 33 FPS with 1
-(``bench/bench_video.py``). A camera runs until it stops delivering, ``--max-frames``, or Ctrl-C, and its
-recording is kept; a file's outputs appear only once it is done (atomic writes), so a failed or
-interrupted run leaves nothing partial.
+(:class:`~detector.tracking.Tracker`), a writer thread draws and encodes (OpenCV and torch release the GIL
+while they work). A file is read frame by frame, none skipped; a camera is live, so the reader keeps only
+the newest frame and counts those the detector was too slow for. The network runs on the rectangular
+letterbox (:func:`detector.detect.rect_letterbox`), by onnxruntime when the checkpoint has an up-to-date
+export (``synthgen export-model W.pt --onnx``; measured once on 2026-12-15 on the 2-core shared dev machine,
+not a bench figure: onnxruntime 23 against torch 29 ms of CPU per 416x320 frame). Why frames in parallel,
+each with one torch thread on 2 cores, rather than one frame on 2 threads: OpenMP's threads spin while they
+wait for each other, and when the reader and writer (or any other work) take a core from them a frame costs
+about ten times as long -- measured once on 2026-12-15 on that machine, not a bench figure: 3.3 FPS with 2
+torch threads against 33 FPS with 1 (``bench/bench_video.py`` prints the 1-thread and default rows). A
+camera runs until it stops delivering, ``--max-frames``, or Ctrl-C, and its recording is kept; a file's
+outputs appear only once it is done (atomic writes), so a failed or interrupted run leaves nothing partial.
 """
 
 from __future__ import annotations

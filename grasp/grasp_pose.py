@@ -135,7 +135,7 @@ def top_plane_normal(pts_world: np.ndarray, inside: np.ndarray, top_z: float) ->
 
 def median_depth(depths: tuple[np.ndarray, ...]) -> np.ndarray:
     """Per pixel the median of the frames' valid depths (> 0), NaN where none has one: ``np.nanmedian`` over
-    the frames, by one sort (its masked-array path took 6 times as long)."""
+    the frames, by one sort -- 2-4 times faster than its masked-array path (``python -m bench grasp``)."""
     stack = np.stack(depths).astype(np.float64)
     stack[stack <= 0] = np.nan
     ordered = np.sort(stack, axis=0)  # NaN last

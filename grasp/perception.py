@@ -42,7 +42,8 @@ N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
 #: torch threads the cell detects with: its frames come one at a time between physics steps, and on 2 shared
-#: cores a 672x376 frame of the cpu preset took 50 ms on one thread but 0.6-1.2 s on two (machine load 7).
+#: cores a 672x376 frame of the cpu preset took 50 ms on one thread but 0.6-1.2 s on two (machine load 7;
+#: measured once on 2026-12-15 on the 2-core dev machine, not a bench figure).
 DETECT_THREADS = 1
 
 

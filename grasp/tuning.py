@@ -7,7 +7,8 @@ the report names both. What is tuned: per shape, the score threshold at which th
 (:func:`grasp.perception.group_detections` over its 10 frames) best match the oracle's labels of the
 same frames -- the highest F1, a seen face matching a label of its shape at rbox IoU >= ``MATCH_IOU``
 (ties go to the higher threshold). Nothing moves: each scene is looked at once, so a tuning seed costs
-about a minute of the protocol's hour. The result, ``OUT/tuning.json``, records the checkpoint it
+far less than a seed of the protocol (about a minute against an hour, measured once on 2026-12-15 on the
+2-core dev machine, not a bench figure). The result, ``OUT/tuning.json``, records the checkpoint it
 belongs to; evaluating another checkpoint asks for a new tuning.
 """
 
