@@ -73,6 +73,19 @@ class Tracker:
     """``update(detections)`` once per frame -> the frame's detections with track ids and smoothed rboxes.
 
     ``detections`` are objects with ``shape``, ``rbox`` and ``score`` (:class:`detector.detect.Detection`).
+
+    The two thresholds are chosen, not fitted to data; what they allow follows from the geometry:
+
+    * ``min_iou`` 0.2: the most an object may move between frames and keep its track. Two equal rectangles
+      shifted along their shorter side keep IoU ``(h - d) / (h + d)``, 0.2 at ``d = 2h/3``; equal ellipses
+      reach 0.2 at ``d = 0.55 h`` (computed with :func:`synthgen.geometry.shape_iou_matrix`; the tracker
+      tests check both). So a 40 px can at 25 FPS is followed up to about 550 px/s, and detections that do
+      not overlap never match.
+    * ``reset_frac`` 0.25: the most the smoothed box lags behind a moving object, as a fraction of its
+      smaller side, since the window restarts once a detection is that far from the median (the video test
+      checks the lag). It must stay above a still object's centre jitter, or one outlier restarts the
+      window: the classical detector's jitter on that test's mp4v clip is 0.02 px on a 49 px box; a
+      trained detector's is not measured yet.
     """
 
     def __init__(self, window: int = WINDOW, min_iou: float = 0.2, max_age: int = 10, reset_frac: float = 0.25):

@@ -70,6 +70,17 @@ def test_tracker_ends_a_track_after_max_age_missed_frames():
     assert len({t.track_id for t in tracker.update([can, box])}) == 2  # shapes never share a track
 
 
+@pytest.mark.parametrize("shape,limit", [("rectangle", 2 / 3), ("ellipse", 0.553)])
+def test_tracker_follows_a_move_up_to_min_iou_and_no_further(shape, limit):
+    # Equal boxes shifted d along their shorter side h fall to IoU 0.2 (min_iou) at d = limit * h.
+    first = np.array([100.0, 100.0, 80.0, 40.0, 0.0])
+    for frac, same in ((limit - 0.02, True), (limit + 0.02, False)):
+        tracker = Tracker()
+        a = tracker.update([Detection(shape, first, 0.9)])[0].track_id
+        b = tracker.update([Detection(shape, first + [0, frac * 40.0, 0, 0, 0], 0.9)])[0].track_id
+        assert (a == b) == same, (frac, a, b)
+
+
 def test_rect_letterbox_scales_and_centres_like_the_square_one():
     image = np.random.default_rng(1).integers(0, 255, (480, 640, 3), dtype=np.uint8)
     rect, A = rect_letterbox(image, 416)
