@@ -210,6 +210,21 @@ def test_plane_homography_maps_plane_points_like_project_points():
     np.testing.assert_allclose((x[:2] / x[2]).T, g.project_points(K, T, np.c_[xy, np.zeros(30)]), atol=1e-9)
 
 
+def test_ray_plane_points_cut_a_tilted_plane_through_its_normal():
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        T_cam_world = random_pose(rng, (45, 89))
+        tilt, azimuth, z0 = np.radians(rng.uniform(15, 40)), rng.uniform(0, 2 * np.pi), rng.uniform(0.0, 0.1)
+        normal = 2.5 * np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+        xy = rng.uniform(-0.1, 0.1, (20, 2))
+        pts = np.c_[xy, z0 - xy @ normal[:2] / normal[2]]  # on the plane through (0, 0, z0), any scale of normal
+        uv = g.project_points(K, T_cam_world, pts)
+        T_world_cam = np.linalg.inv(T_cam_world)
+        np.testing.assert_allclose(g.ray_plane_points(K, T_world_cam, uv, z0, normal), pts, atol=1e-9)
+        level = g.ray_plane_points(K, T_world_cam, uv, z0)  # the horizontal plane z = z0 instead
+        assert np.abs(level[:, 2] - z0).max() < 1e-9 and np.abs(level - pts).max() > 0.01
+
+
 def test_project_sphere_outline_is_the_tangency_circle():
     rng = np.random.default_rng(6)
     for _ in range(10):
