@@ -43,7 +43,9 @@ REST_SPEED = 0.01  # m/s: slower than this, an object is at rest
 CENTRE_XY = (0.50, 0.0)
 
 
-def _yawed(T_rest: np.ndarray, yaw: float, xy, z: float = 0.0) -> np.ndarray:
+def yawed(T_rest: np.ndarray, yaw: float, xy, z: float = 0.0) -> np.ndarray:
+    """``T_world_obj`` of an object in resting pose ``T_rest`` turned by ``yaw`` about world +z, put at ``xy``
+    with its mesh origin at height ``z``."""
     c, s = np.cos(yaw), np.sin(yaw)
     T = np.eye(4)
     T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
@@ -83,10 +85,10 @@ def _push_against(primitive, T_rest, yaw, centre, placed: list[np.ndarray], rng,
     for angle in rng.uniform(-np.pi, np.pi, directions):
         d = np.array([np.cos(angle), np.sin(angle)])
         for r in np.arange(0.0, 0.5, 0.002):  # from the centre outward: the first free place touches the pile
-            T = _yawed(T_rest, yaw, centre + r * d)
+            T = yawed(T_rest, yaw, centre + r * d)
             poly = footprint(primitive, T)
             if not _overlaps(poly, placed):
-                T = _yawed(T_rest, yaw, centre + (r + gap) * d)
+                T = yawed(T_rest, yaw, centre + (r + gap) * d)
                 reach = float(np.max(np.linalg.norm(poly - centre, axis=1)))
                 if reach < best_reach:
                     best, best_reach = T, reach
@@ -109,7 +111,7 @@ def _lean(primitive, T_rest, yaw, support_poly, support_height, rng):
     # the support's half-depth along d, then the box's centre run/2 - overlap/2 beyond the support's edge
     half_support = float(np.max((support_poly - centre) @ d))
     box_centre = centre + (half_support + length / 2 - overlap) * d
-    T = _yawed(T_rest, yaw, box_centre)
+    T = yawed(T_rest, yaw, box_centre)
     axis = np.array([-d[1], d[0], 0.0])  # horizontal, across the long axis: the end toward the support rises
     R = Rotation.from_rotvec(axis * tilt).as_matrix()
     low_end = np.array([*(box_centre + length / 2 * d), 0.0])  # stays on the table: the far end's bottom edge
@@ -164,7 +166,7 @@ def dense_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator,
         for k, i in enumerate(ground):
             T_rest, yaw = poses[i]
             if k == 0:
-                T = _yawed(T_rest, yaw, centre)
+                T = yawed(T_rest, yaw, centre)
             else:
                 gap = 0.0 if rng.random() < TOUCH_P else rng.uniform(*GAP_M)
                 T = _push_against(objects[i].primitive, T_rest, yaw, centre, polys, rng, gap)
@@ -181,7 +183,7 @@ def dense_layout(cell: Cell, objects: list[SimObject], rng: np.random.Generator,
             top = top_face(objects[lower].primitive, T_low)
             offset = rng.uniform(-0.01, 0.01, 2)
             T_rest, yaw = poses[upper]
-            T_of[upper] = _yawed(T_rest, yaw, T_low[:2, 3] + offset, _height(objects[lower].primitive, poses[lower][0]))
+            T_of[upper] = yawed(T_rest, yaw, T_low[:2, 3] + offset, _height(objects[lower].primitive, poses[lower][0]))
             if top is None:
                 continue
         if leaning is not None:

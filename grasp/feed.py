@@ -12,8 +12,16 @@ fed to the online tracker of :mod:`detector.tracking`, whose 10-frame median is 
 track is *at rest* when its window holds 10 detections with no restart and its centre stayed within
 ``REST_PX`` of their median; only objects at rest are grasped, so the slid one is followed while it
 moves and taken once it stops. The robot carries each to the handover pose (its home posture, where the
-person takes it) and looks again; with nothing at rest it keeps watching. An episode ends when every
-object has appeared and the table is clear, after ``n + 4`` attempts, or at ``MAX_EPISODE_S``.
+person takes it) and looks again; with nothing at rest it keeps watching. As in dense clutter, the planner
+takes a face away from where a grasp failed before first (:func:`grasp.trials.failed_spots`).
+
+A look that moves nothing -- no depth on any face at rest (a glossy lid, a face lying flat on the table),
+or no reachable grasp on any -- is not an attempt. The robot watches afresh (a new window of 10 frames)
+and looks again; a face seen in ``MAX_LOOKS`` such looks is given up: it is no longer offered for a
+grasp, and its miss is one row of the look's failure class (*pose error* or *unreachable*, "in 3
+looks"). A face that moves (bumped by the arm) is a new face. An episode ends when every object has
+appeared and the table is clear (or holds only faces given up), after ``n + 4`` attempts that moved the
+arm, or at ``MAX_EPISODE_S``.
 
 Measured: the share of the objects that appeared which were delivered.
 """
@@ -21,19 +29,19 @@ Measured: the share of the objects that appeared which were delivered.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from detector.tracking import WINDOW, Tracker
 from grasp.cell import OBJECT_FRICTION, TABLE_FRICTION, Cell, SimObject
-from grasp.clutter import footprint
+from grasp.clutter import footprint, yawed
 from grasp.perception import Seen, capture_stream
 from grasp.scenery import Scenery
 from grasp.camera import CellLighting
-from grasp.trials import (Attempt, Look, Recorder, attempt_pick, glossy, in_place, place_distractors, rest_poses,
-                          tipping_angle_deg)
-from synthgen.geometry import convex_overlap
+from grasp.trials import (Attempt, Look, Recorder, attempt_pick, failed_spots, glossy, in_place, moved,
+                          place_distractors, rest_poses, tipping_angle_deg)
+from synthgen.geometry import convex_overlap, ellipse_to_polygon, rbox_iou
 
 EPISODES = 4
 OBJECTS_PER_EPISODE = 10
@@ -45,6 +53,7 @@ HAND_CLEARANCE = 0.15      # m: nobody puts an object down under the robot's han
 SLIDE_SPEED = (0.6, 0.9)   # m/s
 MIN_SLIDE_TIPPING_DEG = 25.0  # only objects this steady are slid (a tall tube would tip over)
 PUSH_AFTER_S = 0.3         # the slid object is pushed this long after it is set down
+MAX_LOOKS = 3              # looks that move nothing, seeing a face at rest, before that face is given up
 
 
 def feed_seed(seed: int, episode: int) -> list[int]:
@@ -75,7 +84,7 @@ class Person:
         obj = self.objects[k]
         hand = cell.tcp_pose()[:2, 3]
         taken = [footprint(p.obj.primitive, cell.object_pose(u)) for u, p in cell.placed.items()]
-        taken += [np.array(cell.client.getBasePositionAndOrientation(d)[0][:2]) + r * _circle()
+        taken += [ellipse_to_polygon([*cell.client.getBasePositionAndOrientation(d)[0][:2], 2 * r, 2 * r, 0.0], n=16)
                   for d, r in ((d, cell.distractors[d].radius) for d in cell.distractors)]
         options = rest_poses(obj.primitive, cell.gripper.stroke)
         weights = np.array([w for _, w in options])
@@ -83,19 +92,19 @@ class Person:
             T_rest = options[self.rng.choice(len(options), p=weights / weights.sum())][0]
             yaw = self.rng.uniform(-np.pi, np.pi)
             xy = np.array([0.5, 0.0]) + self.rng.uniform([-0.13, -0.22], [0.13, 0.22])
-            T = _posed(T_rest, yaw, xy)
+            T = yawed(T_rest, yaw, xy)
             if k == self.slid:  # pushed toward the centre from where friction stops it at xy
                 speed = self.rng.uniform(*SLIDE_SPEED)
                 direction = np.array([0.5, 0.0]) - xy
                 direction /= max(np.linalg.norm(direction), 1e-9)
                 stop = speed**2 / (2 * OBJECT_FRICTION * TABLE_FRICTION * 9.81)  # Bullet multiplies frictions
-                T = _posed(T_rest, yaw, xy - stop * direction)
-            path = [T] if k != self.slid else [_posed(T_rest, yaw, xy - f * stop * direction)
+                T = yawed(T_rest, yaw, xy - stop * direction)
+            path = [T] if k != self.slid else [yawed(T_rest, yaw, xy - f * stop * direction)
                                                  for f in np.linspace(0.0, 1.0, 8)]  # the slide's way, clear too
             if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(
                     convex_overlap(_grown(footprint(obj.primitive, P), 0.03), t) for P in path for t in taken):
                 continue
-            if not in_place(cell, obj, _posed(T_rest, yaw, xy)):
+            if not in_place(cell, obj, yawed(T_rest, yaw, xy)):
                 continue
             T[2, 3] += 0.002 if k == self.slid else self.rng.uniform(0.02, 0.05)
             uid = cell.add_object(obj, T, glossy=glossy(obj, self.rng))
@@ -114,19 +123,6 @@ def _grown(convex: np.ndarray, margin: float) -> np.ndarray:
     return convex + margin * out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
 
 
-def _circle(n: int = 16) -> np.ndarray:
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return np.stack([np.cos(a), np.sin(a)], 1)
-
-
-def _posed(T_rest: np.ndarray, yaw: float, xy) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T[:2, 3] = xy
-    return T @ T_rest
-
-
 class Watcher:
     """The live stream and its tracker: frames at ``WATCH_HZ`` while the world goes on."""
 
@@ -135,6 +131,7 @@ class Watcher:
         self.tracker = Tracker()
         self.depths: deque = deque(maxlen=WINDOW)
         self.last_colour = None
+        self.fruitless: list[tuple[Seen, int]] = []  # faces seen in looks that moved nothing, and in how many
 
     def frame(self, cell: Cell) -> None:
         """One frame: simulate to its time, capture it through the sensor, detect, track."""
@@ -146,7 +143,8 @@ class Watcher:
         self.last_colour = stream.colour_bgr[0]
 
     def at_rest(self) -> list[Seen]:
-        """The faces of the tracks seen in the last frame that are at rest (see the module docstring)."""
+        """The faces of the tracks seen in the last frame that are at rest (see the module docstring), less
+        those given up (:meth:`fruitless_look`)."""
         by_id = {t.track_id: t for t in self.tracker.tracks}
         out = []
         for d in self.tracked:
@@ -154,9 +152,25 @@ class Watcher:
             if track is None or len(track.boxes) < WINDOW:
                 continue
             centres = np.array(track.boxes)[:, :2]
-            if np.max(np.linalg.norm(centres - d.rbox[:2], axis=1)) <= REST_PX:
-                out.append(Seen(d.shape, d.rbox, d.score, len(track.boxes)))
+            seen = Seen(d.shape, d.rbox, d.score, len(track.boxes))
+            if np.max(np.linalg.norm(centres - d.rbox[:2], axis=1)) <= REST_PX and self.looks_at(seen) < MAX_LOOKS:
+                out.append(seen)
         return out
+
+    def looks_at(self, seen: Seen) -> int:
+        """In how many looks that moved nothing this face was seen (the same shape, rbox IoU above 0.5)."""
+        return next((n for s, n in self.fruitless if _same_face(s, seen)), 0)
+
+    def fruitless_look(self, look: Look) -> list[Seen]:
+        """Count ``look``, which moved nothing, against every face it saw; the faces given up with it (seen in
+        ``MAX_LOOKS`` such looks: :meth:`at_rest` no longer offers them)."""
+        given_up = []
+        for seen in look.seen:
+            n = self.looks_at(seen) + 1
+            self.fruitless = [(s, k) for s, k in self.fruitless if not _same_face(s, seen)] + [(seen, n)]
+            if n == MAX_LOOKS:
+                given_up.append(seen)
+        return given_up
 
     def look(self, cell: Cell, max_s: float) -> Look | None:
         """Watch until something is at rest (then its look) or ``max_s`` pass (None)."""
@@ -167,6 +181,10 @@ class Watcher:
             if seen and len(self.depths) == WINDOW:
                 return Look(self.last_colour, sorted(seen, key=lambda s: -s.score), tuple(self.depths))
         return None
+
+
+def _same_face(a: Seen, b: Seen) -> bool:
+    return a.shape == b.shape and rbox_iou(a.rbox, b.rbox) > 0.5
 
 
 def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, depth_noise: str, seed: int,
@@ -190,7 +208,7 @@ def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, dep
     watcher = Watcher(perception, depth_noise, rng)
     attempts: list[Attempt] = []
     start = cell.sim_time
-    while len(attempts) < len(objects) + 4 and cell.sim_time - start < MAX_EPISODE_S:
+    while sum(map(moved, attempts)) < len(objects) + 4 and cell.sim_time - start < MAX_EPISODE_S:
         if not cell.placed and not cell.events:
             break  # all appeared and all taken
         look = watcher.look(cell, max_s=max(2.0, last_arrival - cell.sim_time + 2.0))
@@ -198,9 +216,14 @@ def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, dep
             if not cell.events:
                 break  # everything has appeared; what is left never comes to rest in view
             continue
-        attempts.append(attempt_pick(cell, perception, depth_noise, rng, recorder, "feed", episode, "feed",
-                                     len(attempts), look=look))
-        watcher.depths.clear()  # the arm moved through the view: watch afresh
+        a = attempt_pick(cell, perception, depth_noise, rng, recorder, "feed", episode, "feed", len(attempts),
+                         failed_spots(attempts), look)
+        watcher.depths.clear()  # the arm moved through the view, or the look gave nothing to grasp: watch afresh
+        if moved(a):
+            attempts.append(a)
+        else:  # a look, not an attempt; a face given up after MAX_LOOKS of them is one row of the look's class
+            attempts += [replace(a, attempt=len(attempts) + i, detail=f"{a.detail} in {MAX_LOOKS} looks")
+                         for i, _ in enumerate(watcher.fruitless_look(look))]
     slid = objects[person.slid].name if person.slid >= 0 else "-"
     slid_uid = person.appeared[person.slid] if 0 <= person.slid < len(person.appeared) else None
     return attempts, {"appeared": len(person.appeared), "delivered": sum(a.success for a in attempts),

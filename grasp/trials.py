@@ -35,13 +35,13 @@ import numpy as np
 from grasp import motion
 from grasp.camera import CellLighting, look_at, render
 from grasp.cell import HOME_Q, Cell, SimObject, face_extent, top_down_tcp, top_face
-from grasp.clutter import dense_layout
+from grasp.clutter import dense_layout, yawed
 from grasp.scenery import DISTRACTORS_PER_TRIAL, Scenery
 from grasp.grasp_pose import (ENOUGH_CLEARANCE, MIN_CLEARANCE, GraspPlan, HeightMap, distinct_faces, locate_face,
                               plan_grasp)
 from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels
 from synthgen.errors import UserError
-from synthgen.geometry import angle_diff_deg, convex_overlap, project_points
+from synthgen.geometry import angle_diff_deg, convex_overlap, ellipse_to_polygon, project_points
 from synthgen.scene import Camera
 
 FAILURE_REASONS = ("not detected", "unreachable", "collision", "slipped", "pose error")
@@ -195,12 +195,7 @@ def single_layout(cell: Cell, obj: SimObject, rng: np.random.Generator, tries: i
     for _ in range(tries):
         (r0, r1), (a0, a1) = SINGLE_REGION
         r, a = rng.uniform(r0, r1), rng.uniform(a0, a1)
-        yaw = rng.uniform(-np.pi, np.pi)
-        c, s = np.cos(yaw), np.sin(yaw)
-        T = np.eye(4)
-        T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        T[:2, 3] = r * np.array([np.cos(a), np.sin(a)])
-        T_world_obj = T @ T_rest
+        T_world_obj = yawed(T_rest, rng.uniform(-np.pi, np.pi), r * np.array([np.cos(a), np.sin(a)]))
         if in_place(cell, obj, T_world_obj):
             return T_world_obj
     raise UserError(f"cannot place {obj.name} in reach of the arm and in view of the camera ({tries} places drawn): "
@@ -255,15 +250,11 @@ def place_distractors(cell: Cell, scenery: Scenery, rng: np.random.Generator, tr
         d = scenery.distractors[int(rng.integers(len(scenery.distractors)))]
         for _ in range(tries):
             xy = np.array([0.5, 0.0]) + rng.uniform([-0.2, -0.3], [0.15, 0.3])
-            a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-            circle = xy + (d.radius + 0.02) * np.stack([np.cos(a), np.sin(a)], 1)
+            circle = ellipse_to_polygon([*xy, 2 * (d.radius + 0.02), 2 * (d.radius + 0.02), 0.0], n=16)
             uv = project_points(cell.camera.K, cell.camera.T_cam_world, np.column_stack([circle, np.zeros(16)]))
             inside = (uv.min() >= 0 and uv[:, 0].max() < cell.camera.width and uv[:, 1].max() < cell.camera.height)
             if inside and not any(convex_overlap(circle, t) for t in taken):
-                yaw = rng.uniform(-np.pi, np.pi)
-                T = np.eye(4)
-                T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
-                T[:3, 3] = [xy[0], xy[1], 0.002]
+                T = yawed(np.eye(4), rng.uniform(-np.pi, np.pi), xy, 0.002)
                 cell.add_distractor(d, T, [*rng.uniform(0.1, 0.95, 3), 1.0])
                 taken.append(circle)
                 break
@@ -338,6 +329,18 @@ def choose_key(plan: GraspPlan, failed_xy: list[np.ndarray]) -> tuple:
     """
     fresh = all(np.linalg.norm(plan.face.centre_world[:2] - xy) > 0.03 for xy in failed_xy)
     return fresh, min(plan.clearance, ENOUGH_CLEARANCE), plan.face.top_z, plan.face.seen.score
+
+
+def moved(attempt: Attempt) -> bool:
+    """Whether the arm moved in ``attempt``: a grasp was planned (a look that found no face with depth, or
+    none with a reachable grasp, moves nothing and records no grasp centre)."""
+    return attempt.grasp_x_m == attempt.grasp_x_m  # NaN when no grasp was planned
+
+
+def failed_spots(attempts: list[Attempt]) -> list[np.ndarray]:
+    """The planned grasp centres (world xy) of the failed attempts among ``attempts``: the next attempt of the
+    same scene takes a face away from them first (:func:`choose_key`)."""
+    return [np.array([a.grasp_x_m, a.grasp_y_m]) for a in attempts if not a.success and moved(a)]
 
 
 def choose_plan(plans: list[GraspPlan], failed_xy: list[np.ndarray]) -> GraspPlan:
@@ -532,13 +535,10 @@ def run_clutter(cell: Cell, objects: list[SimObject], index: int, kind: str, per
     rng = np.random.default_rng(clutter_seed(seed, index))
     populate(cell, objects, rng, clutter=True, scenery=scenery)
     attempts = []
-    failed_xy = []
     while cell.placed and len(attempts) < len(objects) + 2:
         a = attempt_pick(cell, perception, depth_noise, rng, recorder, "clutter", index, kind, len(attempts),
-                         failed_xy)
+                         failed_spots(attempts))
         attempts.append(a)
-        if not a.success and a.grasp_x_m == a.grasp_x_m:
-            failed_xy.append(np.array([a.grasp_x_m, a.grasp_y_m]))
         if a.reason == "not detected":
             break
     return attempts
