@@ -47,7 +47,12 @@ EPISODES = 4
 OBJECTS_PER_EPISODE = 10
 ARRIVAL_S = (2.0, 9.0)     # simulated seconds between two objects put down
 WATCH_HZ = 10.0            # frames a second while watching
-REST_PX = 2.0              # a track at rest moved less than this (px) over its window
+# A track at rest moved less than REST_PX over its window. Where 2 px stands (`python -m bench feed`): 1 px is
+# 1.6 mm on the table at the work area's centre (fx 350 px, 0.548 m away), so 2 px is 3 mm; with the oracle a
+# still object's centre strays 0.00 px, a can landing from 5 cm 1.4 px and a box slid at 0.8 m/s 7 px, for a
+# few frames each (friction stops any slide within them). So in this cell the value only bounds how far a
+# detector's boxes of a still object may jitter; that jitter is not yet measured.
+REST_PX = 2.0
 MAX_EPISODE_S = 400.0
 HAND_CLEARANCE = 0.15      # m: nobody puts an object down under the robot's hand
 SLIDE_SPEED = (0.6, 0.9)   # m/s
