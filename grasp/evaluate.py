@@ -26,7 +26,8 @@ from synthgen import atomic
 from synthgen.errors import UserError
 from synthgen.progress import progress
 
-PROTOCOL_VERSION = 4  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit
+PROTOCOL_VERSION = 5  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
+#                       5: feed looks that move nothing are no attempts, feed takes fresh faces first
 DEFAULT_WEIGHTS = Path("runs/train/best.pt")
 
 
