@@ -79,15 +79,23 @@ def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: flo
         keep = torch.nonzero(s >= conf).squeeze(1)
         keep = keep[s[keep].argsort(descending=True)[:pre_nms]]
         s, c, r = s[keep].cpu(), c[keep].cpu(), r[keep].cpu()
-        kept = []
-        for k, name in enumerate(class_names):
-            idx = torch.nonzero(c == k).squeeze(1)
-            if len(idx):
-                kept.append(idx[rotated_nms(r[idx].double(), s[idx].double(), iou, shape=name)])
-        kept = torch.cat(kept) if kept else torch.zeros(0, dtype=torch.long)
-        kept = kept[s[kept].argsort(descending=True)[:max_det]]
+        kept = nms_per_class(r, s, c, class_names, iou, max_det)
         out.append((r[kept].double().numpy(), s[kept].double().numpy(), c[kept].numpy()))
     return out
+
+
+def nms_per_class(rboxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor, class_names, iou: float,
+                  max_det: int, nms=rotated_nms) -> torch.Tensor:
+    """Indices of the boxes that ``nms(rboxes, scores, iou, shape=NAME)`` keeps within each class (by
+    default greedy rotated NMS: rectangle IoU for rectangles, ellipse IoU for ellipses), best first, at most
+    ``max_det``; ``classes`` index ``class_names``."""
+    kept = []
+    for k, name in enumerate(class_names):
+        idx = torch.nonzero(classes == k).squeeze(1)
+        if len(idx):
+            kept.append(idx[nms(rboxes[idx].double(), scores[idx].double(), iou, shape=name)])
+    kept = torch.cat(kept) if kept else torch.zeros(0, dtype=torch.long)
+    return kept[scores[kept].argsort(descending=True)[:max_det]]
 
 
 def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -166,9 +174,9 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
             warn(f"--device {device} is not used: the classical detector runs on the CPU")
         return ClassicalDetector(iou=iou)
     if str(weights).startswith("ultralytics:"):  # the peer benchmark's model (detector.ultralytics_peer)
-        from detector.ultralytics_peer import PREFIX, UltralyticsDetector
+        from detector.ultralytics_peer import PREFIX, load_peer
 
-        return UltralyticsDetector(Path(str(weights)[len(PREFIX):]), conf, iou)
+        return load_peer(Path(str(weights)[len(PREFIX):]), conf, iou)
     dev = resolve_device(device)
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])

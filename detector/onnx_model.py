@@ -93,6 +93,15 @@ class OnnxNetwork:
         return torch.from_numpy(raw)
 
 
+def cpu_session(path: Path):
+    """An onnxruntime session of ``path`` on the CPU with the threads torch would use."""
+    import onnxruntime
+
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = torch.get_num_threads()
+    return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
 def onnx_network(weights: Path, config, anchors: torch.Tensor, any_size: bool = False) -> OnnxNetwork | None:
     """The network of ``weights`` run by onnxruntime, when ``weights`` with ``.onnx`` was exported from
     this very checkpoint and onnxruntime is installed; else None (a stale export is named in a warning).
@@ -101,12 +110,10 @@ def onnx_network(weights: Path, config, anchors: torch.Tensor, any_size: bool = 
     if not path.is_file():
         return None
     try:
-        import onnxruntime
+        import onnxruntime  # noqa: F401 -- installed? (the onnx extra)
     except ImportError:
         return None
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = torch.get_num_threads()  # the threads torch would use
-    session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    session = cpu_session(path)
     if session.get_modelmeta().custom_metadata_map.get(DIGEST_KEY) != checkpoint_digest(weights):
         print(f"warning: {path} was exported from another {Path(weights).name}; running torch instead "
               f"(re-run `synthgen export-model {weights} --onnx`)", file=sys.stderr)

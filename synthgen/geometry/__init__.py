@@ -23,6 +23,7 @@ Conventions
 * Maps of pixels: a 2x3 affine or 3x3 homography ``A`` acts as ``new = A @ (u, v, 1)``.
 * IoU and NMS: IoU of rectangles is exact; of ellipses, exact up to rounding (see ``iou_torch``).
   NMS drops a box whose IoU with a kept, higher-scoring box is strictly above the threshold.
+  (``fast_nms``, for Ultralytics' models, on ``probiou_matrix``: with any higher-scoring box.)
 """
 
 from synthgen.geometry.affine import (
@@ -66,7 +67,7 @@ from synthgen.geometry.rbox import (
 # The torch half (vectorised IoU and NMS) loads on first use, so numpy-only callers such as the
 # render workers do not pay for importing torch.
 _TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "shape_iou_matrix",
-                "rotated_nms")
+                "rotated_nms", "probiou_matrix", "fast_nms")
 
 
 def __getattr__(name):

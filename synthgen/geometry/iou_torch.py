@@ -394,3 +394,48 @@ def _greedy(n, first, second):
     for b in range(n):
         alive[b] = not any(alive[a] for a in suppressors[b])
     return [k for k in range(n) if alive[k]]
+
+
+def _gaussian(boxes):
+    """Each rbox as the Gaussian of a uniform density on it: centre ``(x, y)`` and covariance entries
+    ``(a, b, c)`` = var x, var y, cov xy (a side of length ``w`` has variance ``w^2 / 12``)."""
+    phi = torch.deg2rad(boxes[:, 4])
+    cos, sin = torch.cos(phi), torch.sin(phi)
+    vw, vh = boxes[:, 2] ** 2 / 12, boxes[:, 3] ** 2 / 12
+    return boxes[:, 0], boxes[:, 1], vw * cos**2 + vh * sin**2, vw * sin**2 + vh * cos**2, (vw - vh) * cos * sin
+
+
+def probiou_matrix(a, b, eps=1e-7):
+    """Probabilistic IoU ``(N, M)`` of rboxes: 1 - the Hellinger distance of their Gaussians (ProbIoU,
+    Llerena et al. 2021), the overlap Ultralytics' OBB models are trained and post-processed with.
+
+    The Bhattacharyya distance ``B = dm^T S^-1 dm / 4 + ln(det S / (4 sqrt(det S1 det S2))) / 2`` with
+    ``S = S1 + S2``, clamped to [eps, 100]; IoU = ``1 - sqrt(1 - exp(-B))``. It is 1 for equal boxes and
+    falls smoothly with distance, and it exceeds the exact IoU of partly overlapping boxes.
+    """
+    a, b = _as_rboxes(a, "a"), _as_rboxes(b, "b")
+    x1, y1, a1, b1, c1 = (v[:, None] for v in _gaussian(a))
+    x2, y2, a2, b2, c2 = (v[None, :] for v in _gaussian(b))
+    sa, sb, sc = a1 + a2, b1 + b2, c1 + c2
+    det = sa * sb - sc**2
+    dx, dy = x1 - x2, y1 - y2
+    mahalanobis = (sb * dx**2 + sa * dy**2 - 2 * sc * dx * dy) / (det + eps)
+    det1, det2 = (a1 * b1 - c1**2).clamp(min=0), (a2 * b2 - c2**2).clamp(min=0)
+    bhattacharyya = (mahalanobis / 4 + torch.log(det / (4 * torch.sqrt(det1 * det2) + eps) + eps) / 2).clamp(eps, 100)
+    return 1 - torch.sqrt(1 - torch.exp(-bhattacharyya) + eps)
+
+
+def fast_nms(rboxes, scores, iou_threshold, block=512):
+    """Fast NMS (Bolya et al. 2019) on :func:`probiou_matrix`: indices (by falling score, ties in input
+    order) of the boxes that no higher-scoring box overlaps above the threshold -- suppressed or not, unlike
+    greedy :func:`rotated_nms`. Ultralytics' OBB predict keeps its boxes so; computed ``block`` at a time."""
+    boxes = _as_rboxes(rboxes, "rboxes")
+    order = torch.argsort(torch.as_tensor(scores, device=boxes.device), descending=True, stable=True)
+    boxes = boxes[order]
+    dropped = torch.zeros(boxes.shape[0], dtype=torch.bool, device=boxes.device)
+    for start in range(0, boxes.shape[0], block):
+        later = torch.arange(start, min(start + block, boxes.shape[0]), device=boxes.device)
+        over = probiou_matrix(boxes[: later[-1]], boxes[later]) > iou_threshold  # (earlier, block)
+        over &= torch.arange(int(later[-1]), device=boxes.device)[:, None] < later[None, :]
+        dropped[later] = over.any(dim=0)
+    return order[~dropped]
