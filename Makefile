@@ -57,13 +57,15 @@ train: train-data
 ## The peer: Ultralytics YOLOv8n-OBB trained from scratch on the YOLO-OBB export of datasets/train for the same
 ## wall-clock budget, threads and data workers as the cpu detector, both scored by synthgen's rotated mAP on the
 ## held-out split of `make bench`; writes runs/bench/peer.json, the peer's weights in runs/bench/peer/. The peer
-## lives in its own virtual environment (its torchvision does not import beside the project's torch; ~5.5 GB),
-## never needed by `make test`. Ultralytics is AGPL-3.0: a benchmark tool here, not a dependency.
+## trains in its own virtual environment (its torchvision does not import beside the project's torch; ~5.5 GB),
+## never needed by `make test`, and Ultralytics' exporter (with onnx) writes it as runs/bench/peer/weights/best.onnx,
+## which `synthgen eval --weights ultralytics:...best.onnx` scores in .venv. Ultralytics is AGPL-3.0: a benchmark
+## tool here, not a dependency. The set-up re-runs (pip finds most of it installed) when this Makefile changes.
 PEER_VENV   ?= .peer-venv
 PEER_BUDGET ?= 40m
-$(PEER_VENV)/.installed:
+$(PEER_VENV)/.installed: Makefile
 	@test -x $(PEER_VENV)/bin/python || $(PYTHON) -m venv $(PEER_VENV)
-	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics click tqdm
+	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics onnx click tqdm
 	@touch $@
 bench-peer: train-data $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python

@@ -6,13 +6,15 @@ same held-out split; writes ``runs/bench/peer.json`` and keeps the peer's weight
 
 1. ``synthgen export DS --format yolo-obb`` (what the peer reads: the same train and val images);
 2. the peer trains in its own virtual environment (:mod:`bench.peer_train`), with the threads
-   Ultralytics picks on the CPU and no data workers, offline, with its settings in runs/bench/peer-config;
+   Ultralytics picks on the CPU and no data workers, offline, with its settings in runs/bench/peer-config,
+   and Ultralytics' own exporter writes its ``best.onnx`` there too (``bench/peer_export.py``);
 3. synthgen trains with the same threads (``OMP_NUM_THREADS``) and no data workers (its CPU default)
-   for the same budget, with its default recipe;
-4. ``synthgen eval`` scores each on the held-out split ``H`` (``--split``, default test; default ``H``: the
-   split ``bench_detector`` renders with another seed and other backgrounds into runs/bench/heldout) -- the peer through
-   ``--weights ultralytics:PATH`` (:mod:`detector.ultralytics_peer`), run in the peer's environment,
-   both with torch on the CPU and the same threads.
+   for the same budget, with its default recipe, and ``synthgen export-model`` writes its ``best.onnx``;
+4. ``synthgen eval`` (this environment's) scores each on the held-out split ``H`` (``--split``, default test;
+   default ``H``: the split ``bench_detector`` renders with another seed and other backgrounds into
+   runs/bench/heldout) -- the peer through ``--weights ultralytics:PATH.onnx`` (:mod:`detector.ultralytics_peer`:
+   Ultralytics' letterbox, decoding and NMS around its network) -- both networks on onnxruntime on the CPU
+   with the same threads, so that their ``fps`` compare.
 
 Each stage's command is printed. ``setup.trained_s`` in peer.json records the seconds each training
 took by its own clock: Ultralytics checks its ``time`` budget only now and then (a 1-minute smoke run
@@ -109,14 +111,12 @@ def main(argv: list[str] | None = None) -> dict:
     _run(synthgen + ["train", "--data", data, "--out", ours_dir, "--budget", f"{budget_s:g}s", "--img", args.img,
                      "--batch", args.batch, "--device", "cpu", "--workers", 0], env=same_threads)
     load["synthgen"] = os.getloadavg()
+    _run([args.peer_python, ROOT / "bench" / "peer_export.py", peer_dir / "weights" / "best.pt"], env=offline)
+    _run(synthgen + ["export-model", ours_dir / "best.pt", "--onnx"], env=quiet)
     _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--split", args.split,
                      "--out", out / "eval-synthgen", "--device", "cpu"], env=same_threads)
-    # synthgen's own eval command (detector.cli), without the CLI's other commands, whose libraries
-    # (trimesh, pybullet, ...) the peer's environment lacks
-    eval_command = "import sys; from detector.cli import eval_; eval_(sys.argv[1:])"
-    _run([args.peer_python, "-c", eval_command, "--weights", f"ultralytics:{peer_dir / 'weights' / 'best.pt'}",
-          "--data", heldout, "--split", args.split, "--out", out / "eval-peer", "--device", "cpu"],
-         env={**same_threads, **offline, "PYTHONPATH": str(ROOT)})
+    _run(synthgen + ["eval", "--weights", f"ultralytics:{peer_dir / 'weights' / 'best.onnx'}", "--data", heldout,
+                     "--split", args.split, "--out", out / "eval-peer", "--device", "cpu"], env=same_threads)
     import torch
 
     peer_rows = list(csv.DictReader((peer_dir / "results.csv").open()))

@@ -50,7 +50,8 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, angle_loss,
 
 @click.command("eval")
 @click.option("--weights", "weights", required=True, multiple=True,
-              help="Checkpoint (.pt) or 'classical'; repeat to compare detectors side by side.")
+              help="Checkpoint (.pt), 'classical', or ultralytics:PATH.onnx for an Ultralytics OBB model exported "
+                   "by bench/peer_export.py; repeat to compare detectors side by side.")
 @click.option("--data", required=True, type=click.Path(path_type=Path))
 @click.option("--split", type=click.Choice(["train", "val", "test"]), default="test", show_default=True)
 @click.option("--out", type=click.Path(path_type=Path), default=Path("runs/eval"), show_default=True,
@@ -70,7 +71,7 @@ def eval_(weights, data, split, out, device):
 
 @click.command("detect")
 @click.argument("source", type=click.Path(path_type=Path))
-@click.option("--weights", required=True, help="Checkpoint (.pt) or 'classical'.")
+@click.option("--weights", required=True, help="Checkpoint (.pt), 'classical' or ultralytics:PATH.onnx (see eval).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("runs/detect"), show_default=True)
 @click.option("--conf", type=float, default=0.25, show_default=True)
 @click.option("--device", default="auto", show_default=True)

@@ -176,6 +176,8 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     if str(weights).startswith("ultralytics:"):  # the peer benchmark's model (detector.ultralytics_peer)
         from detector.ultralytics_peer import PREFIX, load_peer
 
+        if device not in ("auto", "cpu"):
+            warn(f"--device {device} is not used: an Ultralytics peer runs on the CPU")
         return load_peer(Path(str(weights)[len(PREFIX):]), conf, iou)
     dev = resolve_device(device)
     ckpt = load_checkpoint(weights, dev)

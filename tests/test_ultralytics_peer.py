@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
+import warnings
 from pathlib import Path
 
 import cv2
@@ -48,19 +48,18 @@ class MomentsOBB(torch.nn.Module):
         return torch.cat([v * ones for v in rows_out], dim=1)
 
 
-def _export(path: Path, dynamic: bool, metadata: dict | None) -> Path:
+def _export(path: Path, dynamic: bool, metadata: dict) -> Path:
+    """``MomentsOBB`` as ONNX with ``metadata``, of any rows and columns or of 416 x 416 alone, by the
+    TorchScript exporter that Ultralytics' own ``export(format="onnx")`` uses."""
     import onnx
 
-    x = torch.zeros(1, 3, 416, 416)
-    shapes = None
-    if dynamic:
-        rows, cols = (32 * torch.export.Dim(name, min=2, max=64) for name in ("rows", "cols"))
-        shapes = {"images": {2: rows, 3: cols}}
-    program = torch.onnx.export(MomentsOBB(), (x,), input_names=["images"], output_names=["output0"], dynamo=True,
-                                verbose=False, dynamic_shapes=shapes)
-    proto = program.model_proto
-    if metadata:
-        onnx.helper.set_model_props(proto, metadata)
+    axes = {"images": {2: "rows", 3: "cols"}, "output0": {2: "anchors"}} if dynamic else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the exporter's deprecation notes
+        torch.onnx.export(MomentsOBB().eval(), (torch.zeros(1, 3, 416, 416),), str(path), input_names=["images"],
+                          output_names=["output0"], dynamo=False, dynamic_axes=axes)
+    proto = onnx.load(str(path))
+    onnx.helper.set_model_props(proto, metadata)
     onnx.save(proto, str(path))
     return path
 
@@ -72,7 +71,7 @@ ULTRALYTICS_META = {"task": "obb", "end2end": "False", "stride": "32", "imgsz": 
 @pytest.fixture(scope="module")
 def moments_onnx(tmp_path_factory):
     pytest.importorskip("onnxruntime", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
-    pytest.importorskip("onnxscript", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
+    pytest.importorskip("onnx", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
     folder = tmp_path_factory.mktemp("peer-onnx")
     return {name: _export(folder / f"{name}.onnx", name == "dynamic", ULTRALYTICS_META)
             for name in ("dynamic", "static")}
@@ -149,7 +148,7 @@ def test_an_onnx_that_is_no_ultralytics_obb_export_is_refused(tmp_path, moments_
     cv2.imwrite(str(image), np.full((60, 80, 3), 90, np.uint8))
     (tmp_path / "junk.onnx").write_bytes(b"no model")
     error_line(invoke("detect", image, "--weights", f"ultralytics:{tmp_path / 'junk.onnx'}"), "is not an ONNX model")
-    bare = _export(tmp_path / "bare.onnx", dynamic=False, metadata=None)
+    bare = _export(tmp_path / "bare.onnx", dynamic=False, metadata={})
     error_line(invoke("detect", image, "--weights", f"ultralytics:{bare}"), "not an Ultralytics OBB export")
 
 
