@@ -4,8 +4,10 @@ detector does, so that ``synthgen eval`` scores it with the same code (``make be
 Ultralytics (AGPL-3.0) is a benchmark tool here, never a dependency. ``PATH.onnx`` -- the peer exported
 by Ultralytics' own exporter (``bench/peer_export.py``, run in the peer's ``.peer-venv``) -- runs here,
 in the project's environment, on onnxruntime: :class:`OnnxPeerDetector` repeats what
-``YOLO(pt).predict`` does around the network (its letterbox, its decoding) and keeps the boxes with
-synthgen's own rotated NMS. ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which
+``YOLO(pt).predict`` does around the network (its letterbox, its decoding, its NMS: Fast NMS on the
+probabilistic IoU, written in :mod:`synthgen.geometry`), so that its boxes are predict's (the same 1,023
+boxes on 20 held-out demo images at eval's conf 0.01, IoU above 0.9999, scores equal to 2e-5;
+``tests/test_ultralytics_peer.py`` checks it where the peer's environment is). ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which
 imports only in the peer's environment, since its torchvision does not import beside the project's torch.
 Ultralytics' boxes are ``x y w h r`` in pixel edges with ``r`` in radians turning +x toward +y;
 synthgen's rboxes are in pixel centres and degrees (:mod:`synthgen.geometry`). An ellipse's box is

@@ -5,6 +5,7 @@ onnxruntime in the project's environment gives back the boxes in the original im
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import warnings
@@ -48,15 +49,15 @@ class MomentsOBB(torch.nn.Module):
         return torch.cat([v * ones for v in rows_out], dim=1)
 
 
-def _export(path: Path, dynamic: bool, metadata: dict) -> Path:
-    """``MomentsOBB`` as ONNX with ``metadata``, of any rows and columns or of 416 x 416 alone, by the
+def _export(module: torch.nn.Module, path: Path, dynamic: bool, metadata: dict) -> Path:
+    """``module`` as ONNX with ``metadata``, of any rows and columns or of 416 x 416 alone, by the
     TorchScript exporter that Ultralytics' own ``export(format="onnx")`` uses."""
     import onnx
 
     axes = {"images": {2: "rows", 3: "cols"}, "output0": {2: "anchors"}} if dynamic else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the exporter's deprecation notes
-        torch.onnx.export(MomentsOBB().eval(), (torch.zeros(1, 3, 416, 416),), str(path), input_names=["images"],
+        torch.onnx.export(module.eval(), (torch.zeros(1, 3, 416, 416),), str(path), input_names=["images"],
                           output_names=["output0"], dynamo=False, dynamic_axes=axes)
     proto = onnx.load(str(path))
     onnx.helper.set_model_props(proto, metadata)
@@ -69,11 +70,15 @@ ULTRALYTICS_META = {"task": "obb", "end2end": "False", "stride": "32", "imgsz": 
 
 
 @pytest.fixture(scope="module")
-def moments_onnx(tmp_path_factory):
-    pytest.importorskip("onnxruntime", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
-    pytest.importorskip("onnx", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
+def onnx_extra():
+    for name in ("onnx", "onnxruntime"):
+        pytest.importorskip(name, reason="the onnx extra is not installed (pip install -e '.[onnx]')")
+
+
+@pytest.fixture(scope="module")
+def moments_onnx(onnx_extra, tmp_path_factory):
     folder = tmp_path_factory.mktemp("peer-onnx")
-    return {name: _export(folder / f"{name}.onnx", name == "dynamic", ULTRALYTICS_META)
+    return {name: _export(MomentsOBB(), folder / f"{name}.onnx", name == "dynamic", ULTRALYTICS_META)
             for name in ("dynamic", "static")}
 
 
@@ -126,6 +131,32 @@ def test_fast_nms_drops_a_box_overlapped_by_a_dropped_one_and_probiou_is_one_for
     assert rotated_nms(boxes, scores, 0.45).tolist() == [0, 2, 3]  # greedy keeps it
 
 
+class ChainOBB(torch.nn.Module):
+    """A 416 x 416 export whose first anchors hold a chain of rectangles 14 px apart (scores 0.9, 0.8, 0.7)
+    and an ellipse on the first (0.6), in canvas px edges; every other anchor scores 0."""
+
+    def __init__(self):
+        super().__init__()
+        out = torch.zeros(1, 7, 52 * 52 + 26 * 26 + 13 * 13)
+        for k, (x, cls, score) in enumerate(((100.5, 1, 0.9), (114.5, 1, 0.8), (128.5, 1, 0.7), (100.5, 0, 0.6))):
+            out[0, :4, k] = torch.tensor([x, 200.5, 60, 30])
+            out[0, 4 + cls, k], out[0, 6, k] = score, math.radians(10)
+        self.register_buffer("out", out)
+
+    def forward(self, images):
+        return self.out + 0 * images.mean()
+
+
+def test_onnx_peer_keeps_boxes_as_ultralytics_nms_does(tmp_path, onnx_extra):
+    """Per class, Fast NMS on the probabilistic IoU: the third box falls to the second, itself dropped."""
+    from detector.detect import load
+
+    path = _export(ChainOBB(), tmp_path / "chain.onnx", dynamic=False, metadata=ULTRALYTICS_META)
+    kept = load(f"ultralytics:{path}", conf=0.25).detect(np.zeros((416, 416, 3), np.uint8))
+    assert [(d.shape, round(d.score, 3)) for d in kept] == [("rectangle", 0.9), ("ellipse", 0.6)]
+    np.testing.assert_allclose(kept[0].rbox, [100.0, 200.0, 60.0, 30.0, 10.0], atol=1e-4)
+
+
 def test_a_pt_without_ultralytics_says_how_to_get_the_onnx(tmp_path):
     try:
         import ultralytics  # noqa: F401
@@ -148,7 +179,7 @@ def test_an_onnx_that_is_no_ultralytics_obb_export_is_refused(tmp_path, moments_
     cv2.imwrite(str(image), np.full((60, 80, 3), 90, np.uint8))
     (tmp_path / "junk.onnx").write_bytes(b"no model")
     error_line(invoke("detect", image, "--weights", f"ultralytics:{tmp_path / 'junk.onnx'}"), "is not an ONNX model")
-    bare = _export(tmp_path / "bare.onnx", dynamic=False, metadata={})
+    bare = _export(MomentsOBB(), tmp_path / "bare.onnx", dynamic=False, metadata={})
     error_line(invoke("detect", image, "--weights", f"ultralytics:{bare}"), "not an Ultralytics OBB export")
 
 
@@ -161,9 +192,8 @@ print(json.dumps([[(d.shape, d.rbox.tolist(), d.score) for d in det.detect(cv2.i
 """
 
 
-def test_onnx_export_gives_the_boxes_of_ultralytics_own_predict(tmp_path):
+def test_onnx_export_gives_the_boxes_of_ultralytics_own_predict(tmp_path, onnx_extra):
     """The trained peer through ``YOLO(pt).predict`` in its environment and through its ONNX export here."""
-    pytest.importorskip("onnxruntime", reason="the onnx extra is not installed (pip install -e '.[onnx]')")
     if not PEER_PYTHON.is_file():
         pytest.skip(f"no peer environment at {PEER_PYTHON} (make .peer-venv/.installed, or set SYNTHGEN_PEER_PYTHON)")
     if not PEER_WEIGHTS.is_file():
