@@ -38,6 +38,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench"
+FIND_PEER_PACKAGES = ("import importlib.util as u, sys; "
+                      "sys.exit(any(not u.find_spec(m) for m in ('ultralytics', 'onnx')))")
 KEYS = ("mAP@0.5", "mAP@0.5:0.95", "AP50_ellipse", "AP50_rectangle", "fps")
 
 
@@ -82,6 +84,9 @@ def main(argv: list[str] | None = None) -> dict:
         if not args.peer_python.is_file():
             raise UserError(f"--peer-python {args.peer_python}: no such file: make the peer's environment with "
                             "`make .peer-venv/.installed`, or pass its python")
+        if subprocess.run([args.peer_python, "-c", FIND_PEER_PACKAGES]).returncode:
+            raise UserError(f"--peer-python {args.peer_python} lacks ultralytics or onnx (its exporter's): re-run "
+                            "`make .peer-venv/.installed`, or pip install them there")
         if args.heldout is None:
             from bench.bench_detector import _heldout
 
@@ -107,11 +112,11 @@ def main(argv: list[str] | None = None) -> dict:
           args.batch], env=offline)
     load = {"yolov8n-obb": os.getloadavg()}
     threads = int((peer_dir / "threads.txt").read_text())
+    _run([args.peer_python, ROOT / "bench" / "peer_export.py", peer_dir / "weights" / "best.pt"], env=offline)
     same_threads = {**quiet, "OMP_NUM_THREADS": str(threads)}
     _run(synthgen + ["train", "--data", data, "--out", ours_dir, "--budget", f"{budget_s:g}s", "--img", args.img,
                      "--batch", args.batch, "--device", "cpu", "--workers", 0], env=same_threads)
     load["synthgen"] = os.getloadavg()
-    _run([args.peer_python, ROOT / "bench" / "peer_export.py", peer_dir / "weights" / "best.pt"], env=offline)
     _run(synthgen + ["export-model", ours_dir / "best.pt", "--onnx"], env=quiet)
     _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--split", args.split,
                      "--out", out / "eval-synthgen", "--device", "cpu"], env=same_threads)
@@ -126,7 +131,8 @@ def main(argv: list[str] | None = None) -> dict:
               "yolov8n-obb": _scores(out / "eval-peer" / "eval.json"),
               "setup": {"threads": {"synthgen": _torch_threads(same_threads), "yolov8n-obb": threads}, "workers": 0,
                         "img": args.img, "batch": args.batch, "data": str(data),
-                        "heldout": str(heldout), "split": args.split, "device": "cpu", "machine_cpus": os.cpu_count(),
+                        "heldout": str(heldout), "split": args.split, "device": "cpu", "runtime": "onnxruntime",
+                        "machine_cpus": os.cpu_count(),
                         "peer_weights": str(peer_dir / "weights"), "trained_s": trained_s,
                         "load_average": {name: [round(x, 2) for x in avg] for name, avg in load.items()}}}
     write_json(out / "peer.json", result)

@@ -1,17 +1,17 @@
 """``--weights ultralytics:PATH``: an Ultralytics YOLO-OBB model answering ``detect`` as synthgen's own
 detector does, so that ``synthgen eval`` scores it with the same code (``make bench-peer``).
 
-Ultralytics (AGPL-3.0) is a benchmark tool here, never a dependency. ``PATH.onnx`` -- the peer exported
-by Ultralytics' own exporter (``bench/peer_export.py``, run in the peer's ``.peer-venv``) -- runs here,
-in the project's environment, on onnxruntime: :class:`OnnxPeerDetector` repeats what
-``YOLO(pt).predict`` does around the network (its letterbox, its decoding, its NMS: Fast NMS on the
-probabilistic IoU, written in :mod:`synthgen.geometry`), so that its boxes are predict's (the same 1,023
-boxes on 20 held-out demo images at eval's conf 0.01, IoU above 0.9999, scores equal to 2e-5;
-``tests/test_ultralytics_peer.py`` checks it where the peer's environment is). ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which
-imports only in the peer's environment, since its torchvision does not import beside the project's torch.
-Ultralytics' boxes are ``x y w h r`` in pixel edges with ``r`` in radians turning +x toward +y;
-synthgen's rboxes are in pixel centres and degrees (:mod:`synthgen.geometry`). An ellipse's box is
-its bounding rectangle, as in the YOLO-OBB export.
+Ultralytics (AGPL-3.0) is a benchmark tool here, never a dependency. ``PATH.onnx`` -- the peer exported by
+Ultralytics' own exporter (``bench/peer_export.py``, run in the peer's ``.peer-venv``) -- runs here, in the
+project's environment, on onnxruntime: :class:`OnnxPeerDetector` repeats what ``YOLO(pt).predict`` does around
+the network (its letterbox, its decoding, its NMS: Fast NMS on the probabilistic IoU, written in
+:mod:`synthgen.geometry`), so that its boxes are predict's (the same 1,023 boxes on 20 held-out demo images at
+eval's conf 0.01, IoU above 0.9999, scores equal to 2e-5; ``tests/test_ultralytics_peer.py`` checks it where
+the peer's environment is). ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which imports
+only in the peer's environment, since its torchvision does not import beside the project's torch. Ultralytics'
+boxes are ``x y w h r`` in pixel edges with ``r`` in radians turning +x toward +y; synthgen's rboxes are in
+pixel centres and degrees (:mod:`synthgen.geometry`). An ellipse's box is its bounding rectangle, as in the
+YOLO-OBB export.
 """
 
 from __future__ import annotations
@@ -124,7 +124,8 @@ class OnnxPeerDetector:
         kept = nms_per_class(torch.from_numpy(from_xywhr(xywhr)), torch.from_numpy(scores), torch.from_numpy(classes),
                              self.class_names, self.iou if iou is None else iou, MAX_DET, nms=_fast_nms).numpy()
         xywhr = (xywhr[kept] - [left, top, 0, 0, 0]) / [gx, gy, gx, gy, 1]  # canvas to image px (edges)
-        return [Detection(self.class_names[classes[k]], rbox, float(scores[k])) for k, rbox in zip(kept, from_xywhr(xywhr))]
+        rboxes = from_xywhr(xywhr)
+        return [Detection(self.class_names[classes[k]], rbox, float(scores[k])) for k, rbox in zip(kept, rboxes)]
 
 
 class UltralyticsDetector:

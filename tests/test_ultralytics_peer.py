@@ -168,7 +168,8 @@ def test_a_pt_without_ultralytics_says_how_to_get_the_onnx(tmp_path):
     cv2.imwrite(str(image), np.full((60, 80, 3), 90, np.uint8))
     (tmp_path / "best.pt").write_bytes(b"not read")
     line = error_line(invoke("detect", image, "--weights", f"ultralytics:{tmp_path / 'best.pt'}", "--out",
-                             tmp_path / "det"), "needs Ultralytics", "bench/peer_export.py", str(tmp_path / "best.onnx"))
+                             tmp_path / "det"),
+                      "needs Ultralytics", "bench/peer_export.py", str(tmp_path / "best.onnx"))
     assert ".peer-venv" in line and not (tmp_path / "det").exists()
     error_line(invoke("detect", image, "--weights", f"ultralytics:{tmp_path / 'none.onnx'}"), "no such file",
                "peer_export.py")
