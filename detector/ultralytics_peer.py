@@ -5,13 +5,13 @@ Ultralytics (AGPL-3.0) is a benchmark tool here, never a dependency. ``PATH.onnx
 Ultralytics' own exporter (``bench/peer_export.py``, run in the peer's ``.peer-venv``) -- runs here, in the
 project's environment, on onnxruntime: :class:`OnnxPeerDetector` repeats what ``YOLO(pt).predict`` does around
 the network (its letterbox, its decoding, its NMS: Fast NMS on the probabilistic IoU, written in
-:mod:`synthgen.geometry`), so that its boxes are predict's (the same 1,023 boxes on 20 held-out demo images at
-eval's conf 0.01, IoU above 0.9999, scores equal to 2e-5; ``tests/test_ultralytics_peer.py`` checks it where
-the peer's environment is). ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which imports
-only in the peer's environment, since its torchvision does not import beside the project's torch. Ultralytics'
-boxes are ``x y w h r`` in pixel edges with ``r`` in radians turning +x toward +y; synthgen's rboxes are in
-pixel centres and degrees (:mod:`synthgen.geometry`). An ellipse's box is its bounding rectangle, as in the
-YOLO-OBB export.
+:mod:`synthgen.geometry`), so that its boxes are predict's (on a held-out demo split of 300 images at eval's
+conf 0.01: the same 14,122 boxes, the same mAP to 1e-9; on 20 of them every box's IoU with its twin above
+0.9999 and scores equal to 2e-5; ``tests/test_ultralytics_peer.py`` checks it where the peer's environment
+is). ``PATH.pt`` needs Ultralytics itself (:class:`UltralyticsDetector`), which imports only in the peer's
+environment, since its torchvision does not import beside the project's torch. Ultralytics' boxes are
+``x y w h r`` in pixel edges with ``r`` in radians turning +x toward +y; synthgen's rboxes are in pixel centres and
+degrees (:mod:`synthgen.geometry`). An ellipse's box is its bounding rectangle, as in the YOLO-OBB export.
 """
 
 from __future__ import annotations
@@ -138,7 +138,8 @@ class UltralyticsDetector:
             from ultralytics import YOLO
         except Exception as exc:  # not installed, or its torchvision clashing with this torch
             raise UserError(f"--weights {PREFIX}{path} needs Ultralytics, which does not import here "
-                            f"({type(exc).__name__}): export the checkpoint to ONNX with {EXPORT_HOW}, then pass "
+                            f"({type(exc).__name__}): export the checkpoint to ONNX in the peer's environment, "
+                            f"`.peer-venv/bin/python bench/peer_export.py {path}`, then pass "
                             f"--weights {PREFIX}{Path(path).with_suffix('.onnx')}") from None
         self.model = YOLO(str(path), task="obb")
         unknown = set(self.model.names.values()) - set(CLASS_NAMES)
