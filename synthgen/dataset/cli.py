@@ -66,6 +66,10 @@ def _size(text: str) -> tuple[int, int]:
               help="Unlabelled clutter pasted with the objects (occluding them), 1-3 per image in 60 % of the "
                    "images: procedural (bottles, fruit, tools, cables, paper, mugs; each split its own), none, a "
                    "folder of meshes (ones fitting a can or box are refused), or procedural,FOLDER.")
+@click.option("--procedural-objects", type=float, default=0.0, show_default=True,
+              help="Share (0-1) of the objects in each image that are random procedural cans and boxes (household "
+                   "sizes, random printed labels, each split its own 32-object bank) instead of library objects; "
+                   "0 = off. Available but unmeasured: no A/B has yet chosen a default or shown a benefit.")
 @click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
               help="off: render every object of every image (the naive pipeline; same output).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)
@@ -83,7 +87,7 @@ def _size(text: str) -> tuple[int, int]:
               help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, realism, no_augment, appearance, image_format, split,
-               min_visible, viewpoints, distractors, sprite_cache, cache_dir, mode, plain_photo, overwrite, backend,
+               min_visible, viewpoints, distractors, procedural_objects, sprite_cache, cache_dir, mode, plain_photo, overwrite, backend,
                ray_address, ray_chunk):
     """Render a labelled dataset of the mesh library on backgrounds: pasted sprites or whole scenes."""
     from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
@@ -96,7 +100,7 @@ def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height
         max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
         image_format=image_format, split=parse_split(split), min_visible=min_visible, viewpoints=viewpoints,
         sprite_cache=sprite_cache == "on", cache_dir=cache_dir, mode=mode, plain_photo=plain_photo,
-        distractors=distractors, realism=realism)
+        distractors=distractors, realism=realism, procedural_objects=procedural_objects)
     from synthgen.dataset.ray_backend import select_backend
 
     summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite,

@@ -94,6 +94,7 @@ class RenderConfig:
     plain_photo: str = "backdrop"
     distractors: str = "procedural"
     realism: str = "on"
+    procedural_objects: float = 0.0
 
     def __post_init__(self):
         for name in ("meshes", "backgrounds", "out", "cache_dir"):
@@ -112,6 +113,9 @@ class RenderConfig:
             (1 <= self.workers <= 256, f"--workers must lie in 1..256 (got {self.workers})"),
             (self.mode in MODES, f"--mode {self.mode!r} must be paste or scene"),
             (self.plain_photo in PLAIN_PHOTO, f"--plain-photo {self.plain_photo!r} must be backdrop or texture"),
+            (0.0 <= self.procedural_objects <= 1.0, f"--procedural-objects {self.procedural_objects} must lie in "
+                                                    "[0, 1]: the share of objects drawn from random cans and boxes "
+                                                    "(0 = off)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -204,6 +208,7 @@ class RenderConfig:
             "distractors": ["procedural"] * self.procedural_distractors + [str(f.resolve())
                                                                           for f in self.distractor_folders],
             "realism": sorted(self.camera_effects + tuple(e for e in MATERIAL_EFFECTS if e in self.realism_effects)),
+            **({"procedural_objects": self.procedural_objects} if self.procedural_objects else {}),
         }
 
     def replace(self, **changes) -> "RenderConfig":

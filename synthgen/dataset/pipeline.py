@@ -21,6 +21,14 @@ distance / placed distance, within 20 % of the render and inside ``--distance``)
 modes and the photometric augmentation; its distractors (none in :data:`NO_DISTRACTOR_SHARE` of the
 images, else one to three) come from ``default_rng([seed, i, DISTRACTOR_STREAM])``. Distractors carry no
 labels but are pasted in depth order with the objects, so a label's visibility counts what they hide.
+
+``--procedural-objects SHARE`` mixes generated cans and boxes (:mod:`synthgen.meshes.procedural`) into the
+library: each split has its own bank of them (:func:`split_procedural_objects`: ``PROCEDURAL_OBJECTS`` in
+the largest split, the others in proportion, seeded by the split, so val and test never see train's), each
+object ``PROCEDURAL_VIEWS`` views, so their sprites cost about as much as a few library objects' and are
+reused. Each object an image holds is then one of its split's procedural objects with probability SHARE,
+drawn from ``default_rng([seed, i, PROCEDURAL_STREAM])`` (:func:`pick_object`); SHARE 0 draws nothing.
+They are labelled as library objects are: their primitive is the one they were generated as.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from synthgen.meshes.distractors import load_distractors, procedural_distractors
 from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
 from synthgen.render.lighting import sample_lighting
 from synthgen.memory import SPRITE_BUDGET_BYTES, BoundedCache
+from synthgen.meshes.procedural import KINDS, ProceduralObject, procedural_object
 from synthgen.render.renderer import RenderAsset, asset_cache, load_asset, prepare_asset
 from synthgen.render.sprites import (SpriteCache, render_sprite, render_unlabelled_sprite, sample_stable_pose,
                                      sprite_renderer)
@@ -55,6 +64,10 @@ DISTRACTOR_STREAM = 0xD157
 PROCEDURAL_DISTRACTORS, DISTRACTOR_VIEWS = 36, 4
 #: Share of images without distractors; the others hold one to three.
 NO_DISTRACTOR_SHARE = 0.4
+PROCEDURAL_STREAM = 0x9C0B
+#: Procedural objects of the largest split (others in proportion, at least two), and views of each: 32 x 8
+#: = 256 sprites, as many as four library objects at the default 64 views.
+PROCEDURAL_OBJECTS, PROCEDURAL_VIEWS = 32, 8
 
 
 @dataclass(frozen=True)
@@ -90,13 +103,15 @@ def bank_size(config: RenderConfig, split: str, per_largest: int | None = None) 
     return max(1, math.ceil(per_largest * counts[split] / max(counts.values())))
 
 
-def view_bank(config: RenderConfig, entry: LibraryEntry, split: str) -> list[BankEntry]:
-    """The views of library ``entry`` in ``split``, drawn from ``default_rng([seed, split, name])`` alone.
+def view_bank(config: RenderConfig, entry: LibraryEntry | ProceduralObject, split: str,
+              views: int | None = None) -> list[BankEntry]:
+    """The views of library ``entry`` in ``split`` (``views`` of them, default :func:`bank_size`'s), drawn
+    from ``default_rng([seed, split, name])`` alone.
 
     Objects on a table are mostly placed, not dropped: half the views rest in the canonical pose (a can
     upright, a box on its largest face), the others in a pose drawn with the drop model's probabilities.
     """
-    n = bank_size(config, split)
+    n = bank_size(config, split) if views is None else views
     if n == 0:
         return []
     rng = np.random.default_rng([config.seed, SPLIT_STREAM[split], _name_seed(entry.name)])
@@ -127,6 +142,29 @@ def split_distractors(config: RenderConfig, folder_meshes: tuple[Distractor, ...
     return out
 
 
+def split_procedural_objects(config: RenderConfig) -> dict[str, tuple[ProceduralObject, ...]]:
+    """Each split's procedural objects (none with ``--procedural-objects 0``): cans and boxes in turn,
+    object ``k`` of ``split`` drawn from ``[seed, split, PROCEDURAL_STREAM, k]``."""
+    out = {}
+    for split in SPLITS:
+        n = bank_size(config, split, PROCEDURAL_OBJECTS) if config.procedural_objects > 0 else 0
+        out[split] = tuple(
+            procedural_object(f"procedural-{split}-{KINDS[k % 2]}-{k:03d}", KINDS[k % 2],
+                              [config.seed, SPLIT_STREAM[split], PROCEDURAL_STREAM, k])
+            for k in range(max(2, n) if n else 0))
+    return out
+
+
+def pick_object(names: list[str], procedural: tuple[ProceduralObject, ...], share: float,
+                rng: np.random.Generator, mix_rng: np.random.Generator) -> str:
+    """The object of one slot of an image: a library name drawn from the image's ``rng``, replaced with
+    probability ``share`` by one of the split's ``procedural`` objects drawn from ``mix_rng``."""
+    name = names[int(rng.integers(len(names)))]
+    if share > 0 and procedural and mix_rng.random() < share:
+        name = procedural[int(mix_rng.integers(len(procedural)))].name
+    return name
+
+
 def distractor_bank(config: RenderConfig, split: str, distractors: tuple[Distractor, ...]
                     ) -> list[tuple[str, BankEntry]]:
     """``DISTRACTOR_VIEWS`` views of each distractor of ``split``, each with its own lights and random
@@ -142,12 +180,13 @@ def distractor_bank(config: RenderConfig, split: str, distractors: tuple[Distrac
 @dataclass(frozen=True)
 class Inputs:
     """The checked inputs of a render: library entries, usable backgrounds and each split's share of them,
-    and the distractor meshes read from ``--distractors`` folders."""
+    the distractor meshes read from ``--distractors`` folders and each split's procedural objects."""
 
     entries: tuple[LibraryEntry, ...]
     backgrounds: BackgroundSet
     split_backgrounds: dict[str, tuple[int, ...]]
     folder_distractors: tuple[Distractor, ...]
+    procedural: dict[str, tuple[ProceduralObject, ...]]
 
     def digests(self) -> dict:
         """Hashes of the inputs' contents -- each object's files and each background's bytes -- so a resumed
@@ -165,11 +204,17 @@ class ImageMaker:
         self.names = [e.name for e in self.inputs.entries]
         self.entries = {e.name: e for e in self.inputs.entries}
         self.banks = {split: {e.name: view_bank(config, e, split) for e in self.inputs.entries} for split in SPLITS}
+        for split, objects in self.inputs.procedural.items():
+            self.banks[split].update({o.name: view_bank(config, o, split, PROCEDURAL_VIEWS) for o in objects})
+            self.entries.update({o.name: o for o in objects})
         distractors = split_distractors(config, self.inputs.folder_distractors)
         self.distractor_banks = {split: distractor_bank(config, split, distractors[split]) for split in SPLITS}
         # The cache names every sprite (its key goes into the records); it renders and stores them unless
         # --sprite-cache off, when each pasted object is rendered afresh.
         self.cache = SpriteCache(config.cache_dir, config.meshes, self.camera, memory_bytes=0)
+        for objects in self.inputs.procedural.values():
+            for o in objects:
+                self.cache.add_labelled(o)
         self.distractors = {d.asset.name: d for split in SPLITS for d in distractors[split]}
         for d in self.distractors.values():
             self.cache.add_unlabelled(d.asset, d.digest)
@@ -193,7 +238,13 @@ class ImageMaker:
         camera = config.camera_model
         far = config.view_spec.distance[1]
         focal, side = max(camera.fx, camera.fy), min(camera.width, camera.height)
-        for e in entries:
+        procedural = split_procedural_objects(config)
+        for split, objects in procedural.items():
+            clash = sorted({o.name for o in objects} & {e.name for e in entries})
+            if clash:
+                raise UserError(f"library object {clash[0]!r} in {config.meshes} has the name of a procedural object "
+                                "(--procedural-objects): rename it, or pass --procedural-objects 0")
+        for e in entries + tuple(o for objects in procedural.values() for o in objects):
             across_m = float(np.linalg.norm(e.primitive.size_m))
             if focal * across_m / far > side:
                 raise UserError(f"object {e.name!r} ({across_m:.3f} m across) spans {focal * across_m / far:.0f} px "
@@ -211,7 +262,7 @@ class ImageMaker:
             for name, mesh, texture in load_distractors(folder):
                 digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
                 folder_distractors.append(Distractor(prepare_asset(name, mesh, texture), digest))
-        return Inputs(entries, backgrounds, split_backgrounds, tuple(folder_distractors))
+        return Inputs(entries, backgrounds, split_backgrounds, tuple(folder_distractors), procedural)
 
     def sprite(self, name: str, entry: BankEntry) -> tuple[SpritePixels, str]:
         """The sprite of bank ``entry`` of object (or distractor) ``name`` ready to warp, and its cache key:
@@ -250,8 +301,9 @@ class ImageMaker:
         background_index = among[int(rng.integers(len(among)))]
         background = background_view(self.inputs.backgrounds.load(background_index), size, rng)
         prepared = []
+        mix_rng = np.random.default_rng([cfg.seed, index, PROCEDURAL_STREAM])
         for _ in range(int(rng.integers(cfg.objects_per_image[0], cfg.objects_per_image[1] + 1))):
-            name = self.names[int(rng.integers(len(self.names)))]
+            name = pick_object(self.names, self.inputs.procedural[split], cfg.procedural_objects, rng, mix_rng)
             bank = self.banks[split][name]
             pixels, key = self.sprite(name, bank[int(rng.integers(len(bank)))])
             placed_at = self._placed_at(pixels.sprite.distance_m, rng)

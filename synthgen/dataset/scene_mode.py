@@ -1,8 +1,8 @@
 """Scene mode (``render --mode scene``): image ``i`` is one 3D scene drawn from ``default_rng([seed, i])`` alone.
 
-1. **Objects**: ``--objects-per-image`` library objects (plus any unlabelled extras,
-   :meth:`SceneImageMaker.extra_items`), each from one of its stable poses (half of them the canonical
-   one), dropped in a cluster and settled by pybullet (:mod:`synthgen.render.scene_settle`): they touch,
+1. **Objects**: ``--objects-per-image`` library objects (some of them procedural cans and boxes with
+   ``--procedural-objects``; plus any unlabelled extras, :meth:`SceneImageMaker.extra_items`), each from
+   one of its stable poses (half of them the canonical one), dropped in a cluster and settled by pybullet (:mod:`synthgen.render.scene_settle`): they touch,
    lean, lie on their side or on one another.
 2. **Backdrop and camera**: a background photo. A *posed* photo (:mod:`synthgen.dataset.backdrops`:
    ``capture-sim`` output, or any photo with a camera file) gives the camera and the table; the cluster
@@ -41,10 +41,11 @@ from synthgen.dataset.backdrops import fit_to_size, has_camera, load_posed
 from synthgen.dataset.backgrounds import BackgroundSet, sample_background
 from synthgen.dataset.composite import Label
 from synthgen.dataset.config import RenderConfig
-from synthgen.dataset.pipeline import ImageMaker, Inputs, _name_seed
+from synthgen.dataset.pipeline import PROCEDURAL_STREAM, ImageMaker, Inputs, _name_seed, pick_object
 from synthgen.geometry import ray_plane_points
 from synthgen.meshes import LibraryEntry
 from synthgen.meshes.primitive import Primitive
+from synthgen.meshes.procedural import ProceduralObject
 from synthgen.render.appearance import FIXED_APPEARANCE, rotate_hue, sample_appearance
 from synthgen.render.labels import label_faces, label_window
 from synthgen.render.lighting import matched_to_photo, sample_lighting
@@ -78,7 +79,7 @@ class SceneItem:
     resting: np.ndarray  # T_world_obj resting on the table (z = 0), centred on the origin
 
 
-def texture_bank(config: RenderConfig, entry: LibraryEntry) -> list[int | None]:
+def texture_bank(config: RenderConfig, entry: LibraryEntry | ProceduralObject) -> list[int | None]:
     """Procedural texture seeds of an object whose scan lost its texture, or of any object under
     ``--realism textures`` (``[None]`` for the others)."""
     if config.appearance == "fixed" or (entry.primitive.texture != "missing"
@@ -88,7 +89,7 @@ def texture_bank(config: RenderConfig, entry: LibraryEntry) -> list[int | None]:
     return [int(rng.integers(0, 2**31 - 1)) for _ in range(TEXTURE_BANK)]
 
 
-def scene_asset(entry: LibraryEntry) -> RenderAsset:
+def scene_asset(entry: LibraryEntry | ProceduralObject) -> RenderAsset:
     """The object's render asset with its texture shrunk to at most ``TEXTURE_MAX_PX`` a side."""
     asset = load_asset(entry)
     visual = asset.mesh.visual
@@ -206,9 +207,10 @@ class SceneImageMaker:
         self.config = config
         self.inputs = inputs or ImageMaker.check_inputs(config)
         self.camera = config.camera_model
-        self.entries = {e.name: e for e in self.inputs.entries}
         self.names = [e.name for e in self.inputs.entries]
-        self.textures = {e.name: texture_bank(config, e) for e in self.inputs.entries}
+        self.entries = {e.name: e for e in self.inputs.entries}
+        self.entries.update({o.name: o for objects in self.inputs.procedural.values() for o in objects})
+        self.textures = {name: texture_bank(config, e) for name, e in self.entries.items()}
         self.renderer = shared_renderer(SUPERSAMPLE)
         self._assets = asset_cache()
         self._bodies: dict[str, RigidBody] = {}
@@ -229,11 +231,14 @@ class SceneImageMaker:
             self._casters[asset.name] = caster(asset, hull)
         return self._casters[asset.name]
 
-    def items(self, rng: np.random.Generator) -> list[SceneItem]:
-        """The labelled library objects of one scene."""
+    def items(self, index: int, rng: np.random.Generator) -> list[SceneItem]:
+        """The labelled objects of scene ``index``: library objects, some of them procedural ones with
+        ``--procedural-objects`` (:func:`~synthgen.dataset.pipeline.pick_object`)."""
         cfg, out = self.config, []
+        procedural = self.inputs.procedural[cfg.split_of(index)]
+        mix_rng = np.random.default_rng([cfg.seed, index, PROCEDURAL_STREAM])
         for _ in range(int(rng.integers(cfg.objects_per_image[0], cfg.objects_per_image[1] + 1))):
-            name = self.names[int(rng.integers(len(self.names)))]
+            name = pick_object(self.names, procedural, cfg.procedural_objects, rng, mix_rng)
             primitive = self.entries[name].primitive
             pose = 0 if rng.random() < 0.5 else sample_stable_pose(primitive, rng)
             bank = self.textures[name]
@@ -321,7 +326,7 @@ class SceneImageMaker:
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, index])
         background = self._background(index, rng)
-        items = self.items(rng) + self.extra_items(rng)
+        items = self.items(index, rng) + self.extra_items(rng)
         bodies = [self.body(item.asset) for item in items]
         poses = settle(bodies, drop_poses(bodies, [item.resting for item in items], rng))
         backdrop = self._posed_backdrop(background, rng) if self._posed[background] else None

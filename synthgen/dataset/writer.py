@@ -57,6 +57,8 @@ def command_line(config: RenderConfig) -> str:
             "--distractors", config.distractors, "--realism", config.realism]
     if config.mode == "scene":
         args += ["--plain-photo", config.plain_photo]
+    if config.procedural_objects:
+        args += ["--procedural-objects", str(config.procedural_objects)]
     for flag, value in (("--width", config.width), ("--height", config.height), ("--fx", config.fx),
                         ("--fy", config.fy)):
         if value is not None:
@@ -240,8 +242,8 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
 
 def _assemble(config: RenderConfig, inputs) -> dict:
     """Write ``annotations/instances_{split}.json`` and ``dataset.json`` from the per-image records;
-    ``inputs`` (:class:`~synthgen.dataset.pipeline.Inputs`) says which backgrounds and distractors each
-    split was given."""
+    ``inputs`` (:class:`~synthgen.dataset.pipeline.Inputs`) says which backgrounds, distractors and
+    procedural objects each split was given."""
     from synthgen.dataset.pipeline import split_distractors
 
     out = config.out
@@ -267,6 +269,8 @@ def _assemble(config: RenderConfig, inputs) -> dict:
                         for split, indices in inputs.split_backgrounds.items()},
         "distractors": {split: [d.asset.name for d in distractors]
                         for split, distractors in split_distractors(config, inputs.folder_distractors).items()},
+        **({"procedural_objects": {split: [o.record() for o in objects] for split, objects in inputs.procedural.items()}}
+           if config.procedural_objects else {}),
     }
     atomic.write_json(out / "dataset.json", summary)
     return summary

@@ -240,6 +240,17 @@ def _box_texture(obj: DemoObject, rng: np.random.Generator, cell_px: int = 512) 
 
 def scan_like_mesh(obj: DemoObject, rng: np.random.Generator) -> trimesh.Trimesh:
     """``obj`` as a scan: rounded, noisy, textured, in mm, in a random pose. Deterministic given ``rng``."""
+    mesh = textured_mesh(obj, rng, NOISE_MM)
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    pose[:3, 3] = rng.uniform(-100, 100, size=3)
+    mesh.apply_transform(pose)
+    return mesh
+
+
+def textured_mesh(obj: DemoObject, rng: np.random.Generator, noise_mm: float) -> trimesh.Trimesh:
+    """``obj`` rounded and textured, its surface moved by smooth noise of RMS ``noise_mm`` (none at 0), in mm,
+    centred on its primitive's centre with the primitive's axes (a box's ``size_mm`` along x, y, z)."""
     if obj.kind == "cylinder":
         diameter, height = obj.size_mm
         vertices, faces, normals, uv, band, profile = _cylinder_surface(diameter / 2, height, obj.edge_mm)
@@ -251,7 +262,8 @@ def scan_like_mesh(obj: DemoObject, rng: np.random.Generator) -> trimesh.Trimesh
     else:
         sphere = trimesh.creation.icosphere(subdivisions=4, radius=obj.size_mm[0] / 2)
         vertices, faces, normals, uv, image = sphere.vertices, sphere.faces, sphere.vertex_normals, None, None
-    vertices = vertices + normals * _smooth_noise(vertices, rng, NOISE_MM)[:, None]
+    if noise_mm > 0:
+        vertices = vertices + normals * _smooth_noise(vertices, rng, noise_mm)[:, None]
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     mesh.update_faces(mesh.nondegenerate_faces())
     if image is not None:
@@ -265,10 +277,6 @@ def scan_like_mesh(obj: DemoObject, rng: np.random.Generator) -> trimesh.Trimesh
         colours = np.where(seam[:, None], accent, bg)
         rgba = np.column_stack([colours, np.full(len(seam), 255)])
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba)
-    pose = np.eye(4)
-    pose[:3, :3] = Rotation.random(random_state=rng).as_matrix()
-    pose[:3, 3] = rng.uniform(-100, 100, size=3)
-    mesh.apply_transform(pose)
     return mesh
 
 

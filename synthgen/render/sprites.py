@@ -233,7 +233,7 @@ class SpriteCache:
     back. Keys hash the object's mesh and primitive.json bytes, so editing the library invalidates its
     sprites. Recently used sprites are also kept in memory, up to ``memory_bytes``; render assets up to
     :data:`~synthgen.memory.ASSET_BUDGET_BYTES`. Meshes outside the library (distractors) are added with
-    :meth:`add_unlabelled` and rendered without labels.
+    :meth:`add_unlabelled` and rendered without labels; generated labelled objects with :meth:`add_labelled`.
     """
 
     def __init__(self, root: str | Path, meshes_dir: str | Path, camera: Camera, supersample: int = 3,
@@ -255,6 +255,13 @@ class SpriteCache:
             raise ValueError(f"{asset.name!r} is a library object")
         self._unlabelled[asset.name] = asset
         self._digests[asset.name] = digest
+
+    def add_labelled(self, entry) -> None:
+        """Add a labelled object that is not in the library (a
+        :class:`~synthgen.meshes.procedural.ProceduralObject`): rendered and keyed as a library entry is."""
+        if entry.name in self.entries or entry.name in self._unlabelled:
+            raise ValueError(f"{entry.name!r} is already in the sprite cache")
+        self.entries[entry.name] = entry
 
     def _entry(self, name: str):
         if name not in self.entries:
