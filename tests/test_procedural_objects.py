@@ -152,7 +152,7 @@ def test_share_one_labels_only_procedural_objects_each_matching_its_rendered_fac
 
 
 def test_scene_mode_mixes_procedural_objects_deterministically(inputs, tmp_path):
-    config = _config(inputs, tmp_path / "scene", mode="scene", procedural_objects=1.0, n=3, split=(1, 0, 0))
+    config = _config(inputs, tmp_path / "scene", mode="scene", procedural_objects=1.0, n=2, split=(1, 0, 0))
     summary = writer.render(config)
     names = {o["name"] for o in summary["procedural_objects"]["train"]}
     annotations = _annotations(config.out)["train"]

@@ -34,8 +34,6 @@ CYLINDER_DIAMETER_MM, CYLINDER_HEIGHT_MM = (50.0, 110.0), (30.0, 250.0)
 BOX_EDGES_MM = ((28.0, 90.0), (50.0, 230.0), (75.0, 280.0))  # shortest, middle, longest
 EDGE_MM = (1.0, 2.5)  # radius of the rounded rims and edges
 KINDS = ("cylinder", "box")
-#: Bump when a change here or in demo's drawing alters the meshes: their sprites' cache keys hash it.
-PROCEDURAL_FORMAT = 1
 _LETTERS = "ABCDEFGHIJKLMNOPRSTUVWY"
 
 
@@ -68,8 +66,13 @@ class ProceduralObject:
         return mesh
 
     def digest(self) -> str:
-        """A hash of what decides the object's renders: its generating record and the generator's format."""
-        return hashlib.sha256(json.dumps([PROCEDURAL_FORMAT, self.record()]).encode()).hexdigest()
+        """A hash of what decides the object's renders: its record and its mesh's geometry, UVs and texture
+        (so a change to the drawing code misses the sprite cache, as an edited library object does)."""
+        mesh = self.load_render_mesh()
+        h = hashlib.sha256(json.dumps(self.record()).encode())
+        for a in (mesh.vertices, mesh.faces, mesh.visual.uv, np.asarray(mesh.visual.material.image)):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
 
     def record(self) -> dict:
         """What dataset.json says of the object."""
