@@ -47,10 +47,10 @@ from synthgen.dataset.config import SPLITS, RenderConfig
 from synthgen.errors import UserError
 from synthgen.meshes import LibraryEntry, load_library
 from synthgen.meshes.distractors import load_distractors, procedural_distractors
+from synthgen.meshes.procedural import KINDS, ProceduralObject, procedural_object
 from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
 from synthgen.render.lighting import sample_lighting
 from synthgen.memory import SPRITE_BUDGET_BYTES, BoundedCache
-from synthgen.meshes.procedural import KINDS, ProceduralObject, procedural_object
 from synthgen.render.renderer import RenderAsset, asset_cache, load_asset, prepare_asset
 from synthgen.render.sprites import (SpriteCache, render_sprite, render_unlabelled_sprite, sample_stable_pose,
                                      sprite_renderer)
@@ -105,8 +105,8 @@ def bank_size(config: RenderConfig, split: str, per_largest: int | None = None) 
 
 def view_bank(config: RenderConfig, entry: LibraryEntry | ProceduralObject, split: str,
               views: int | None = None) -> list[BankEntry]:
-    """The views of library ``entry`` in ``split`` (``views`` of them, default :func:`bank_size`'s), drawn
-    from ``default_rng([seed, split, name])`` alone.
+    """The views of ``entry`` (a library or procedural object) in ``split`` (``views`` of them, default
+    :func:`bank_size`'s), drawn from ``default_rng([seed, split, name])`` alone.
 
     Objects on a table are mostly placed, not dropped: half the views rest in the canonical pose (a can
     upright, a box on its largest face), the others in a pose drawn with the drop model's probabilities.
@@ -239,12 +239,12 @@ class ImageMaker:
         far = config.view_spec.distance[1]
         focal, side = max(camera.fx, camera.fy), min(camera.width, camera.height)
         procedural = split_procedural_objects(config)
-        for split, objects in procedural.items():
-            clash = sorted({o.name for o in objects} & {e.name for e in entries})
-            if clash:
-                raise UserError(f"library object {clash[0]!r} in {config.meshes} has the name of a procedural object "
-                                "(--procedural-objects): rename it, or pass --procedural-objects 0")
-        for e in entries + tuple(o for objects in procedural.values() for o in objects):
+        generated = tuple(o for objects in procedural.values() for o in objects)
+        clash = sorted({o.name for o in generated} & {e.name for e in entries})
+        if clash:
+            raise UserError(f"library object {clash[0]!r} in {config.meshes} has the name of a procedural object "
+                            "(--procedural-objects): rename it, or pass --procedural-objects 0")
+        for e in entries + generated:
             across_m = float(np.linalg.norm(e.primitive.size_m))
             if focal * across_m / far > side:
                 raise UserError(f"object {e.name!r} ({across_m:.3f} m across) spans {focal * across_m / far:.0f} px "
