@@ -26,6 +26,9 @@ from synthgen.options import SEED
 @click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (416).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-2, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
+@click.option("--optimizer", type=click.Choice(["sgd", "adamw"]), default="sgd", show_default=True)
+@click.option("--ema/--no-ema", "average", default=True, show_default=True,
+              help="Validate and keep the running average of the weights rather than the latest ones.")
 @click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
 @click.option("--positive-iou", type=float, default=0.5, show_default=True,
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
@@ -34,15 +37,15 @@ from synthgen.options import SEED
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
-def train(data, preset, out, budget, epochs, batch, img, device, lr, angle_loss, positive_iou, seed, workers,
-          no_augment, resume):
+def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, average, angle_loss, positive_iou, seed,
+          workers, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
     summary = train_fn(list(data), preset=preset, out=out, epochs=epochs,
                        budget=None if budget is None else parse_duration(budget), batch=batch, img=img, device=device,
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
-                       augment=not no_augment, positive_iou=positive_iou)
+                       augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -51,6 +51,7 @@ from detector import ddp
 from detector.anchors import fit_anchors
 from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate, load_split
 from detector.detect import Detector, load_checkpoint, resolve_device
+from detector.ema import WeightAverage
 from detector.evaluate import compute_metrics, run_detector
 from detector.loss import ANGLE_LOSSES, detection_loss
 from detector.mixing import MixedBatches, parse_data
@@ -66,6 +67,7 @@ PROBE_STEPS = 10  # a budget run sets its length once it has timed this many ste
 PACE_STEPS = 50  # ... and re-plans from the mean time of this many latest steps
 WARMUP_SHARE = 0.15  # a budget run's burn-in takes at most this share of its iterations
 
+OPTIMIZERS = ("sgd", "adamw")
 LOG_FIELDS = ("epoch", "iterations", "lr", "loss", "centre", "size", "angle", "obj", "noobj", "cls",
               "val_mAP@0.5", "val_mAP@0.5:0.95", "seconds")
 
@@ -177,7 +179,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           budget: float | None = None, batch: int = 8, img: int | None = None, device: str = "auto",
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
-          positive_iou: float | None = 0.5) -> dict:
+          positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -185,9 +187,13 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``resume``: continue the run in ``OUT`` from its ``last.pt`` (starting fresh when there is none), with
     its own budget's remaining time unless ``epochs`` is given.
     Without it, an ``OUT`` that already holds a run is refused rather than overwritten.
+    ``optimizer``: ``sgd`` (momentum, Nesterov) or ``adamw`` (decoupled weight decay).
+    ``average``: validate and keep the running average of the weights (:mod:`detector.ema`).
     """
     started = time.perf_counter()
     out = output_folder(out)
+    if optimizer not in OPTIMIZERS:
+        raise UserError(f"--optimizer {optimizer!r}: choose one of {', '.join(OPTIMIZERS)}")
     if angle_loss not in ANGLE_LOSSES:
         raise UserError(f"--angle-loss {angle_loss!r}: choose one of {', '.join(ANGLE_LOSSES)}")
     if (epochs is not None and epochs < 1) or batch < 1 or (budget is not None and budget <= 0):
@@ -226,9 +232,12 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         ckpt = load_checkpoint(last, "cpu")
         config = ModelConfig.from_json(ckpt["config"])
         stored = ckpt["args"]
-        if (stored["preset"], stored["angle_loss"], stored.get("positive_iou")) != (preset, angle_loss, positive_iou):
-            raise UserError(f"{last} was trained with --preset {stored['preset']} --angle-loss {stored['angle_loss']}"
-                            f" --positive-iou {stored.get('positive_iou')}; resume with the same flags or choose "
+        kept_flags = (stored["preset"], stored["angle_loss"], stored.get("positive_iou"),
+                      stored.get("optimizer", "sgd"), stored.get("average", False))
+        if kept_flags != (preset, angle_loss, positive_iou, optimizer, average):
+            raise UserError(f"{last} was trained with --preset {kept_flags[0]} --angle-loss {kept_flags[1]}"
+                            f" --positive-iou {kept_flags[2]} --optimizer {kept_flags[3]}"
+                            f" --{'' if kept_flags[4] else 'no-'}ema; resume with the same flags or choose "
                             "another --out")
         anchors = torch.as_tensor(ckpt["anchors"])
     else:
@@ -244,8 +253,11 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         model = RotatedDetector(config, anchors.float()).to(dev)
     params_bn = [p for n, p in model.named_parameters() if p.ndim <= 1]
     params_w = [p for n, p in model.named_parameters() if p.ndim > 1]
-    optimizer = torch.optim.SGD([{"params": params_w, "weight_decay": weight_decay},
-                                 {"params": params_bn, "weight_decay": 0.0}], lr=lr, momentum=momentum, nesterov=True)
+    groups = [{"params": params_w, "weight_decay": weight_decay}, {"params": params_bn, "weight_decay": 0.0}]
+    if optimizer == "sgd":
+        step_rule = torch.optim.SGD(groups, lr=lr, momentum=momentum, nesterov=True)
+    else:
+        step_rule = torch.optim.AdamW(groups, lr=lr, betas=(momentum, 0.999))
     use_amp = dev.type == "cuda"
     if workers is None:  # decoding and warping keep a GPU waiting; on the CPU they would only compete
         workers = min(8, os.cpu_count() or 1) if use_amp else 0
@@ -253,8 +265,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     history, epoch, best, spent_s = [], 0, -math.inf, 0.0
     schedule = {"budget_s": None if epochs else budget or DEFAULT_BUDGET_S, "total": None}
     if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
+        model.load_state_dict(ckpt.get("trained", ckpt["model"]))
+        step_rule.load_state_dict(ckpt["optimizer"])
         scaler.load_state_dict(ckpt["scaler"])
         history, epoch, best = ckpt["history"], ckpt["epoch"], ckpt["best"]
         kept = ckpt.get("schedule") or {"budget_s": None}
@@ -266,6 +278,12 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         elif not epochs:
             epochs = ckpt["args"]["epochs"]  # an epochs run resumed without --epochs keeps its epochs
             schedule = {"budget_s": None, "total": None}
+    averaged = None
+    if average:
+        averaged = WeightAverage(model, ckpt.get("average_updates", 0) if ckpt else 0)
+        if ckpt is not None:
+            averaged.model.load_state_dict(ckpt["model"])
+    kept_model = model if averaged is None else averaged.model  # what validation scores and checkpoints keep
     trained = ddp.wrap(model, dev)
 
     dataset = RboxDataset(records, config.img, Augmentation() if augment else None, seed)
@@ -277,7 +295,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     args = {"data": [s.spec() for s in sources], "preset": preset, "epochs": epochs, "budget_s": plan.budget_s,
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
-            "positive_iou": positive_iou, "processes": world}
+            "positive_iou": positive_iou, "optimizer": optimizer, "average": average, "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
@@ -296,18 +314,20 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             if not plan.go_on(iteration):
                 break
             rate = plan.rate(iteration, lr)
-            for group in optimizer.param_groups:
+            for group in step_rule.param_groups:
                 group["lr"] = rate
             x = images.to(dev, non_blocking=True).float() / 255
             with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
                 raw = trained(x)
             loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou)
-            optimizer.zero_grad(set_to_none=True)
+            step_rule.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
-            scaler.unscale_(optimizer)
+            scaler.unscale_(step_rule)
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            scaler.step(optimizer)
+            scaler.step(step_rule)
             scaler.update()
+            if averaged is not None:
+                averaged.update(model)
             for k, v in {"loss": float(loss.detach()), **terms}.items():
                 sums[k] = sums.get(k, 0.0) + v
             iteration, steps = iteration + 1, steps + 1
@@ -322,7 +342,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         t_end = time.perf_counter()
         row = {"epoch": epoch + 1, "iterations": iteration, "lr": rate, **{k: v / steps for k, v in sums.items()}}
         if rank == 0:
-            val = validate(model, val_records, dev) if val_records else None
+            val = validate(kept_model, val_records, dev) if val_records else None
             row["val_mAP@0.5"] = val["mAP@0.5"] if val else None
             row["val_mAP@0.5:0.95"] = val["mAP@0.5:0.95"] if val else None
         history.append(row)
@@ -332,10 +352,12 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             plan.replan(iteration, steps_per_epoch)
             plan.late(iteration)  # so that last.pt knows whether the run is done
             row["seconds"] = time.perf_counter() - t0
-            state = {"model": model.state_dict(), "config": config.to_json(), "anchors": model.anchors.cpu(),
-                     "class_names": list(CLASS_NAMES), "epoch": epoch, "optimizer": optimizer.state_dict(),
+            state = {"model": kept_model.state_dict(), "config": config.to_json(), "anchors": model.anchors.cpu(),
+                     "class_names": list(CLASS_NAMES), "epoch": epoch, "optimizer": step_rule.state_dict(),
                      "scaler": scaler.state_dict(), "history": history, "args": args, "best": max(best, score),
                      "schedule": plan.state(started, spent_s)}
+            if averaged is not None:  # the average is the checkpoint's model; resuming needs the trained weights too
+                state.update(trained=model.state_dict(), average_updates=averaged.updates)
             if score > best:
                 save_checkpoint(out / "best.pt", state)
             save_checkpoint(last, state)

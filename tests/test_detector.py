@@ -19,6 +19,7 @@ import torch
 from detector.anchors import fit_anchors, kmeans_sizes, wh_iou
 from detector.data import Augmentation, RboxDataset, collate, load_split, prepare
 from detector.detect import Detection, torch_threads
+from detector.ema import MAX_DECAY, WeightAverage
 from detector.evaluate import average_precision, compute_metrics
 from detector.loss import angle_term, build_targets, detection_loss
 from detector.model import PRESETS, RotatedDetector, decode, preset_config
@@ -408,6 +409,23 @@ def test_classical_baseline_finds_clean_drawn_shapes(tmp_path):
         gts.append(_gt(*[[0 if s == "ellipse" else 1, *r] for s, r in labels]))
     metrics, _ = compute_metrics(preds, gts)
     assert metrics["mAP@0.5"] > 0.8, metrics
+
+
+def test_weight_average_folds_each_step_with_its_decay_and_copies_counters():
+    model = torch.nn.Sequential(torch.nn.Linear(2, 1), torch.nn.BatchNorm1d(1))
+    average = WeightAverage(model)
+    expected = model[0].weight.detach().clone()
+    for step in range(1, 4):
+        with torch.no_grad():
+            model[0].weight.add_(1.0)
+        model.train()(torch.randn(4, 2))  # moves the batch-norm statistics and counter
+        average.update(model)
+        d = min(MAX_DECAY, (1 + step) / (10 + step))
+        expected = d * expected + (1 - d) * model[0].weight.detach()
+    assert torch.allclose(average.model[0].weight, expected)
+    assert not torch.allclose(average.model[0].weight, model[0].weight)  # an average, not a copy
+    assert int(average.model[1].num_batches_tracked) == 3 and average.updates == 3
+    assert not average.model.training and not any(p.requires_grad for p in average.model.parameters())
 
 
 def test_learning_rate_follows_the_papers_two_step_schedule_after_burn_in():

@@ -153,8 +153,9 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path, monkeypatch)
     train(data, out=tmp_path / "resumed", resume=True, **kw)
     a, b = (load_checkpoint(tmp_path / run / "last.pt") for run in ("straight", "resumed"))
     assert a["epoch"] == b["epoch"] == 3
-    for k, v in a["model"].items():
-        assert torch.equal(v, b["model"][k]), k
+    for weights in ("model", "trained"):  # the average, and the weights it averages
+        for k, v in a[weights].items():
+            assert torch.equal(v, b[weights][k]), (weights, k)
     assert [h["loss"] for h in a["history"]] == [h["loss"] for h in b["history"]]
     result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64)
     assert result.exit_code == 2 and "--resume" in result.output  # an existing run is not overwritten
