@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 import torch
 
-from detector.data import PAD_VALUE, prepare
+from detector.data import letterbox_matrix, prepare, warp
 from detector.model import ModelConfig, RotatedDetector, decode
 from synthgen import atomic
 from synthgen.errors import UserError, output_folder, warn
-from synthgen.geometry import affine_similarity, normalize_rbox, rotated_nms, transform_rbox
+from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
 from synthgen.pictures import IMAGE_SUFFIXES, SHAPE_COLOURS_BGR, PictureError, image_files, read_picture, write_png
 
 GREEN = (0, 255, 0)  # BGR, the score text
@@ -53,7 +53,7 @@ def torch_threads(n: int):
 
     Why: a detector called one frame at a time between other work (the grasp cell's physics and
     rendering) gains little from a second thread, and on a machine whose cores are shared OpenMP's
-    waiting threads make a frame ten times slower (see :mod:`detector.video`).
+    waiting threads made a frame about ten times slower (measured once, see :mod:`detector.video`).
     """
     before = torch.get_num_threads()
     torch.set_num_threads(n)
@@ -79,15 +79,23 @@ def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: flo
         keep = torch.nonzero(s >= conf).squeeze(1)
         keep = keep[s[keep].argsort(descending=True)[:pre_nms]]
         s, c, r = s[keep].cpu(), c[keep].cpu(), r[keep].cpu()
-        kept = []
-        for k, name in enumerate(class_names):
-            idx = torch.nonzero(c == k).squeeze(1)
-            if len(idx):
-                kept.append(idx[rotated_nms(r[idx].double(), s[idx].double(), iou, shape=name)])
-        kept = torch.cat(kept) if kept else torch.zeros(0, dtype=torch.long)
-        kept = kept[s[kept].argsort(descending=True)[:max_det]]
+        kept = nms_per_class(r, s, c, class_names, iou, max_det)
         out.append((r[kept].double().numpy(), s[kept].double().numpy(), c[kept].numpy()))
     return out
+
+
+def nms_per_class(rboxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor, class_names, iou: float,
+                  max_det: int, nms=rotated_nms) -> torch.Tensor:
+    """Indices of the boxes that ``nms(rboxes, scores, iou, shape=NAME)`` keeps within each class (by
+    default greedy rotated NMS: rectangle IoU for rectangles, ellipse IoU for ellipses), best first, at most
+    ``max_det``; ``classes`` index ``class_names``."""
+    kept = []
+    for k, name in enumerate(class_names):
+        idx = torch.nonzero(classes == k).squeeze(1)
+        if len(idx):
+            kept.append(idx[nms(rboxes[idx].double(), scores[idx].double(), iou, shape=name)])
+    kept = torch.cat(kept) if kept else torch.zeros(0, dtype=torch.long)
+    return kept[scores[kept].argsort(descending=True)[:max_det]]
 
 
 def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -95,15 +103,14 @@ def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray
     canvas of multiples of 32 that holds it; and the similarity (2x3) from image to canvas px.
 
     Why: a 640x480 frame fills only 416x312 of the 416x416 square; the network is fully convolutional,
-    so the rectangular 416x320 canvas sees the objects at the trained scale and costs 23 % less.
+    so the rectangular 416x320 canvas sees the objects at the trained scale with 23 % fewer pixels
+    (``python -m bench video`` times the network on both).
     """
     h, w = image.shape[:2]
     scale = size / max(w, h)
-    cw, ch = (int(np.ceil(scale * n / 32) * 32) for n in (w, h))
-    A = affine_similarity(scale, 0.0, np.array([cw - 1, ch - 1]) / 2 - scale * np.array([w - 1, h - 1]) / 2)
-    canvas = cv2.warpAffine(image, A, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                            borderValue=(PAD_VALUE,) * 3)
-    return canvas, A
+    canvas = tuple(int(np.ceil(scale * n / 32) * 32) for n in (w, h))
+    A = letterbox_matrix(w, h, size, canvas)
+    return warp(image, A, canvas), A
 
 
 class Detector:
@@ -166,9 +173,11 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
             warn(f"--device {device} is not used: the classical detector runs on the CPU")
         return ClassicalDetector(iou=iou)
     if str(weights).startswith("ultralytics:"):  # the peer benchmark's model (detector.ultralytics_peer)
-        from detector.ultralytics_peer import PREFIX, UltralyticsDetector
+        from detector.ultralytics_peer import PREFIX, load_peer
 
-        return UltralyticsDetector(Path(str(weights)[len(PREFIX):]), conf, iou)
+        if device not in ("auto", "cpu"):
+            warn(f"--device {device} is not used: an Ultralytics peer runs on the CPU")
+        return load_peer(Path(str(weights)[len(PREFIX):]), conf, iou)
     dev = resolve_device(device)
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
