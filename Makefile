@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench bench-peer train-data train grasp-eval clean
+.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation train-data train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -69,6 +69,13 @@ $(PEER_VENV)/.installed: Makefile
 	@touch $@
 bench-peer: train-data $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
+
+## The recipe's ablation (bench/ablation.py; the table of record is bench/ABLATION.md): each row one change of
+## `synthgen train`'s flags, ABLATION_BUDGET of wall-clock time each, two rows at a time on one core each, scored
+## on the held-out split of `make bench`; writes runs/bench/ablation/ablation.json.
+ABLATION_BUDGET ?= 20m
+bench-ablation: train-data
+	$(BIN)/python -m bench.ablation --data datasets/train --budget $(ABLATION_BUDGET)
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
 ## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never

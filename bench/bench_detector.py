@@ -1,4 +1,4 @@
-"""Detector benchmarks: FPS of both presets at 416x416 (forward alone, and the whole ``detect`` call
+"""Detector benchmarks: FPS of both presets at their input sizes (forward alone, and the whole ``detect`` call
 with letterbox, decoding and rotated NMS), NMS time for 2,000 candidates, and the mAP of the trained
 cpu preset beside the classical baseline on a held-out split (another seed, other backgrounds).
 
@@ -21,7 +21,6 @@ from bench.untrained import untrained_model
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "runs" / "train" / "best.pt"
 HELDOUT = ROOT / "runs" / "bench" / "heldout"
-SIZE = 416
 
 
 def _rate(fn, seconds: float = 3.0, warmup: int = 2) -> float:
@@ -43,15 +42,16 @@ def _model_rows(threads: int) -> list[Row]:
     rows = []
     image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
     for preset in ("cpu", "paper"):
-        model = untrained_model(preset, SIZE).eval()
-        x = torch.rand(1, 3, SIZE, SIZE)
+        model = untrained_model(preset).eval()
+        size = model.config.img
+        x = torch.rand(1, 3, size, size)
         with torch.inference_mode():
             fwd = _rate(lambda: model(x), seconds=3.0 if preset == "cpu" else 6.0, warmup=1)
-        rows.append(Row(f"{preset} forward FPS @416, {threads} thread(s)", fwd, "img/s",
+        rows.append(Row(f"{preset} forward FPS @{size}, {threads} thread(s)", fwd, "img/s",
                         "target >= 30 for cpu on 2 cores" if preset == "cpu" else "paper preset, same run"))
         if preset == "cpu":
             det = Detector(model, CLASS_NAMES, torch.device("cpu"), conf=0.25)
-            rows.append(Row(f"cpu detect() FPS @416 (640x480 in, letterbox+NMS), {threads} thread(s)",
+            rows.append(Row(f"cpu detect() FPS @{size} (640x480 in, letterbox+NMS), {threads} thread(s)",
                             _rate(lambda: det.detect(image)), "img/s", "forward alone, row above"))
     return rows
 

@@ -1,4 +1,4 @@
-"""ONNX Runtime against torch for the cpu preset at 416x416: CPU time per ``detect()`` call (a 640x480
+"""ONNX Runtime against torch for the cpu preset at its input size: CPU time per ``detect()`` call (a 640x480
 frame: letterbox, network, decoding, rotated NMS) with the same checkpoint, the two runtimes taking
 turns frame by frame so that a machine shared with other work slows both alike; and the largest
 difference of their raw outputs. CPU time (``time.process_time``) rather than wall time: on a shared
@@ -16,9 +16,10 @@ import torch
 
 from bench import Row
 from bench.untrained import untrained_checkpoint
+from detector.model import PRESETS
 
-SIZE = 416
 FRAMES = 40
+SIZE = PRESETS["cpu"].img  # the cpu preset's input size
 
 
 def _rows(weights: Path, threads: int) -> list[Row]:
@@ -37,7 +38,7 @@ def _rows(weights: Path, threads: int) -> list[Row]:
                 det.detect(image)
                 cpu[name].append(time.process_time() - t0)
     ms = {name: 1000 * float(np.median(v)) for name, v in cpu.items()}
-    return [Row(f"cpu detect() CPU time per frame @416, {name}, {threads} thread(s)", ms[name], "ms",
+    return [Row(f"cpu detect() CPU time per frame @{SIZE}, {name}, {threads} thread(s)", ms[name], "ms",
                 f"median of {FRAMES} frames, turns taken with onnxruntime" if name == "torch"
                 else f"{ms['torch'] / ms[name]:.1f}x less than torch") for name in runtimes]
 
@@ -51,7 +52,7 @@ def run() -> list[Row]:
     from detector.onnx_model import export_onnx
 
     with tempfile.TemporaryDirectory() as tmp:
-        weights = untrained_checkpoint(Path(tmp), size=SIZE)  # nothing reaches NMS: the runtimes alone
+        weights = untrained_checkpoint(Path(tmp))  # nothing reaches NMS: the runtimes alone
         export_onnx(weights)
         x = torch.rand(1, 3, SIZE, SIZE)
         with torch.inference_mode():

@@ -8,8 +8,8 @@ from pathlib import Path
 import torch
 
 
-def untrained_model(preset: str = "cpu", size: int = 416):
-    """The preset's :class:`detector.model.RotatedDetector` at ``size`` px, initialised from seed 0 (every
+def untrained_model(preset: str = "cpu", size: int | None = None):
+    """The preset's :class:`detector.model.RotatedDetector` at ``size`` px (default: the preset's), initialised from seed 0 (every
     run times the same weights), with one 60x40 px anchor per angle and size."""
     from detector.model import RotatedDetector, preset_config
 
@@ -20,7 +20,7 @@ def untrained_model(preset: str = "cpu", size: int = 416):
         return RotatedDetector(config, anchors)
 
 
-def untrained_checkpoint(folder: Path, preset: str = "cpu", size: int = 416) -> Path:
+def untrained_checkpoint(folder: Path, preset: str = "cpu", size: int | None = None) -> Path:
     """``folder/PRESET.pt``: :func:`untrained_model` saved as ``synthgen train`` saves a checkpoint, for
     :func:`detector.load`."""
     from detector.model import CLASS_NAMES

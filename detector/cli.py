@@ -23,7 +23,7 @@ from synthgen.options import SEED
                    "keeps its own budget's remaining time).")
 @click.option("--epochs", type=int, default=None, help="Train this many epochs instead of a budget (wins when given).")
 @click.option("--batch", type=int, default=8, show_default=True)
-@click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (416).")
+@click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-2, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
 @click.option("--optimizer", type=click.Choice(["sgd", "adamw"]), default="sgd", show_default=True)

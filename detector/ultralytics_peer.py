@@ -130,10 +130,10 @@ class OnnxPeerDetector:
 
 class UltralyticsDetector:
     """``detect(image_bgr)`` of an Ultralytics OBB checkpoint trained on a ``synthgen export --format
-    yolo-obb`` dataset (class names ``ellipse`` and ``rectangle``), on the CPU at ``size``, by
-    Ultralytics' own ``predict`` (its NMS included)."""
+    yolo-obb`` dataset (class names ``ellipse`` and ``rectangle``), on the CPU at ``size`` (default: the
+    size it was trained at), by Ultralytics' own ``predict`` (its NMS included)."""
 
-    def __init__(self, path: Path, conf: float = 0.25, iou: float = 0.45, size: int = 416):
+    def __init__(self, path: Path, conf: float = 0.25, iou: float = 0.45, size: int | None = None):
         try:
             from ultralytics import YOLO
         except Exception as exc:  # not installed, or its torchvision clashing with this torch
@@ -145,6 +145,7 @@ class UltralyticsDetector:
         unknown = set(self.model.names.values()) - set(CLASS_NAMES)
         if unknown:
             raise UserError(f"--weights {PREFIX}{path}: classes {sorted(unknown)} are not {', '.join(CLASS_NAMES)}")
+        size = size or self.model.overrides.get("imgsz", 640)  # a checkpoint keeps its training imgsz
         self.conf, self.iou, self.size, self.name = conf, iou, size, "yolov8n-obb"
 
     def detect(self, image: np.ndarray, conf: float | None = None, iou: float | None = None) -> list[Detection]:

@@ -1,0 +1,101 @@
+"""``make bench-ablation``: the recipe's ablation -- each row one change of ``synthgen train``'s flags,
+trained for the same wall-clock budget on the same data and scored by ``synthgen eval`` on a held-out
+split (another seed, other backgrounds); writes ``runs/bench/ablation/ablation.json`` and prints the table.
+
+``python -m bench.ablation --data DS --heldout H [--budget 20m] [--rows base,img320,...] [--parallel 2]``
+
+With ``--parallel 2`` two rows train at once, each pinned to its own core with one torch thread, so
+that both see the same machine; rows that ran together compare best. A budget run's length in steps
+depends on the machine's speed, so the table records each row's steps and the load as it ended.
+:data:`ROWS` are the rows measured so far; the table of record is in ``bench/ABLATION.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "runs" / "bench" / "ablation"
+ROWS = {  # name: the flags that differ from the default recipe (of the commit that measured them)
+    "img416-sgd": ["--img", "416", "--no-ema"],
+    "img320-sgd": ["--img", "320", "--no-ema"],
+    "img320-sgd-ema": ["--img", "320"],
+    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3"],
+    "img256-sgd-ema": ["--img", "256"],
+}
+
+
+def _train_and_score(name: str, flags: list[str], data: Path, heldout: Path, split: str, budget: str,
+                     core: int | None) -> subprocess.Popen:
+    """Start one row: train into OUT/NAME (resumed if there), then score on the held-out split."""
+    run, scored = OUT / name, OUT / f"{name}-eval"
+    synthgen = f"{sys.executable} -m synthgen"
+    script = (f"{synthgen} train --data {data} --out {run} --budget {budget} --device cpu --resume {' '.join(flags)}"
+              f" && {synthgen} eval --weights {run}/best.pt --data {heldout} --split {split} --out {scored} --device cpu")
+    env = {**os.environ, "SYNTHGEN_QUIET": "1"}
+    if core is not None:
+        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    print(f"+ {script}", file=sys.stderr, flush=True)
+    pin = (lambda: os.sched_setaffinity(0, {core})) if core is not None else None
+    return subprocess.Popen(["bash", "-c", script], cwd=ROOT, env=env, preexec_fn=pin)
+
+
+def _row(name: str) -> dict:
+    """The figures of one finished row."""
+    m = json.loads((OUT / f"{name}-eval" / "eval.json").read_text())
+    log = list(csv.DictReader((OUT / name / "log.csv").open()))
+    per = m["per_class"]
+    return {"row": name, "flags": " ".join(ROWS[name]), "steps": int(log[-1]["iterations"]),
+            "mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
+            **{f"{k}@{c}": per[c][f"AP@{k[2:]}"] for c in ("ellipse", "rectangle") for k in ("AP0.5", "AP0.5:0.95")}}
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    from synthgen.atomic import write_json
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "train")
+    parser.add_argument("--heldout", type=Path, default=None,
+                        help="default: the split bench_detector renders into runs/bench/heldout")
+    parser.add_argument("--split", choices=("val", "test"), default="test")
+    parser.add_argument("--budget", default="20m")
+    parser.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of: {', '.join(ROWS)}")
+    parser.add_argument("--parallel", type=int, choices=(1, 2), default=2)
+    args = parser.parse_args(argv)
+    names = args.rows.split(",")
+    bad = [n for n in names if n not in ROWS] + [str(p) for p in (args.data, args.heldout) if p and not p.is_dir()]
+    if args.heldout is None and not bad:
+        from bench.bench_detector import _heldout
+
+        args.heldout = _heldout()  # rendered once into runs/bench/heldout
+        bad += [] if args.heldout else ["meshes/ (empty: run `make dataset`)"]
+    if bad:
+        print(f"error: unknown rows or missing folders: {', '.join(bad)}; rows are {', '.join(ROWS)}, and --data "
+              "and --heldout must be rendered datasets", file=sys.stderr)
+        sys.exit(2)
+    OUT.mkdir(parents=True, exist_ok=True)
+    for k in range(0, len(names), args.parallel):
+        group = names[k:k + args.parallel]
+        runs = [_train_and_score(n, ROWS[n], args.data.resolve(), args.heldout.resolve(), args.split, args.budget,
+                                 core if args.parallel > 1 else None) for core, n in enumerate(group)]
+        if any(r.wait() for r in runs):
+            sys.exit("error: a row failed (its command is printed above); re-run to resume it")
+        print(f"rows {', '.join(group)} done; load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    table = [_row(n) for n in names]
+    write_json(OUT / "ablation.json", {"budget": args.budget, "data": str(args.data), "heldout": str(args.heldout),
+                                       "split": args.split, "rows": table})
+    keys = list(table[0])
+    print(" | ".join(keys))
+    for r in table:
+        print(" | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()))
+    return table
+
+
+if __name__ == "__main__":
+    main()
