@@ -39,12 +39,13 @@ bench: setup
 	$(BIN)/python -m bench
 
 ## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds,
-## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for; whether they
-## beat more epochs of datasets/demo's 300 is not yet measured. Then evaluate it beside the classical baseline
-## on its test split (its own renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running
-## resumes, with the budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured
-## recipe (--lr 1e-2, --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of
-## wall-clock time to which the schedule, warm-up and decay are fitted.
+## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for (in a
+## 20-minute budget 300 images scored higher on a held-out set of the same objects: bench/ABLATION.md; at 40
+## minutes this is not measured). Then evaluate it beside the classical baseline on its test split (its own
+## renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
+## remaining time. No tuning flags: `synthgen train`'s defaults are the best recipe measured (cpu preset at
+## 256 px, SGD --lr 1e-2, --positive-iou 0.5, weight average; bench/ABLATION.md) and its default budget,
+## 40 minutes of wall-clock time to which the schedule, warm-up and decay are fitted.
 TRAIN_IMAGES ?= 3000
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
