@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench bench-peer train-data train grasp-eval clean
+.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation train-data train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -39,12 +39,13 @@ bench: setup
 	$(BIN)/python -m bench
 
 ## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds,
-## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for; whether they
-## beat more epochs of datasets/demo's 300 is not yet measured. Then evaluate it beside the classical baseline
-## on its test split (its own renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running
-## resumes, with the budget's remaining time. No tuning flags: `synthgen train`'s defaults are the measured
-## recipe (--lr 1e-2, --positive-iou 0.5; see detector/train.py) and its default budget, 40 minutes of
-## wall-clock time to which the schedule, warm-up and decay are fitted.
+## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for (in a
+## 20-minute budget 300 images scored higher on a held-out set of the same objects: bench/ABLATION.md; at 40
+## minutes this is not measured). Then evaluate it beside the classical baseline on its test split (its own
+## renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
+## remaining time. No tuning flags: `synthgen train`'s defaults are the best recipe measured (cpu preset at
+## 256 px, SGD --lr 1e-2, --positive-iou 0.5, weight average; bench/ABLATION.md) and its default budget,
+## 40 minutes of wall-clock time to which the schedule, warm-up and decay are fitted.
 TRAIN_IMAGES ?= 3000
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
@@ -69,6 +70,13 @@ $(PEER_VENV)/.installed: Makefile
 	@touch $@
 bench-peer: train-data $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
+
+## The recipe's ablation (bench/ablation.py; the table of record is bench/ABLATION.md): each row one change of
+## `synthgen train`'s flags, ABLATION_BUDGET of wall-clock time each, two rows at a time on one core each, scored
+## on the held-out split of `make bench`; writes runs/bench/ablation/ablation.json.
+ABLATION_BUDGET ?= 20m
+bench-ablation: train-data
+	$(BIN)/python -m bench.ablation --data datasets/train --budget $(ABLATION_BUDGET)
 
 ## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
 ## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never
