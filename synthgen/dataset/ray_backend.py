@@ -14,7 +14,8 @@ once; otherwise each node fills its own with the same sprites.
 
 Ray re-runs a failed task (``max_retries``, application errors and dead workers alike); the re-run skips
 the images whose record an earlier attempt wrote. A task that still fails stops the render with a one-line
-error; finished images are kept, so the same command resumes. A task killed mid-write leaves no partial file
+error once the tasks in flight have finished (no new ones start); finished images are kept, so the same
+command resumes. A task killed mid-write leaves no partial file
 under a final name (atomic writes), and the driver removes its temporaries when the render ends.
 """
 
@@ -35,6 +36,10 @@ if TYPE_CHECKING:
 INSTALL = "pip install -e '.[ray]'"
 DEFAULT_CHUNK = 200  # images per task: long enough to amortise a task's start, short enough to balance
 POLL_S = 0.5  # how often the driver's progress bar reads the cluster-wide count
+# Tasks in flight per CPU: enough to keep every CPU busy. After a failure no more are submitted and the
+# driver waits for those in flight rather than cancelling them: in Ray 2.60 a cancel that races a task's
+# completion can abort the driver (a RAY_CHECK in TaskManager::CompletePendingTask, seen here once).
+IN_FLIGHT_PER_CPU = 2
 
 
 def _import_ray():
@@ -123,26 +128,32 @@ class RayBackend:
         task = ray.remote(_write_images).options(num_cpus=1, max_retries=self.max_retries, retry_exceptions=True)
         shared = ray.put(_absolute(config))
         fail_once = None if self.fail_once is None else Path(self.fail_once).absolute()
-        pending = {task.remote(shared, todo[k:k + size], counter, fail_once): todo[k:k + size]
-                   for k in range(0, len(todo), size)}
-        shown = 0
+        chunks = [todo[k:k + size] for k in range(0, len(todo), size)]
+        chunks.reverse()  # popped from the end: in index order
+        pending, failure, shown = {}, None, 0
         try:
-            while pending:
+            while chunks or pending:
+                while chunks and failure is None and len(pending) < IN_FLIGHT_PER_CPU * cpus:
+                    indices = chunks.pop()
+                    pending[task.remote(shared, indices, counter, fail_once)] = indices
+                if not pending:
+                    break
                 ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=POLL_S)
                 for ref in ready:
                     indices = pending.pop(ref)
                     try:
                         ray.get(ref)
                     except ray.exceptions.RayError as exc:
-                        raise self._failure(ray, exc, indices) from None
+                        failure = failure or self._failure(ray, exc, indices)
                 done = min(ray.get(counter.count.remote()), len(todo))
                 bar.update(done - shown)
                 shown = done
-        finally:  # a failure or Ctrl-C: stop the other tasks (their atomic writes leave nothing partial)
+        except KeyboardInterrupt:  # stop the other tasks (their atomic writes leave nothing partial)
             for ref in pending:
                 ray.cancel(ref)
-            if pending:
-                ray.wait(list(pending), num_returns=len(pending), timeout=10)
+            raise
+        if failure is not None:
+            raise failure from None
         bar.update(len(todo) - shown)  # every task succeeded: all of todo is written
 
     def _failure(self, ray, exc, indices: list[int]) -> Exception:
