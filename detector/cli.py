@@ -26,7 +26,8 @@ from synthgen.options import SEED
 @click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-2, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
-@click.option("--optimizer", type=click.Choice(["sgd", "adamw"]), default="sgd", show_default=True)
+@click.option("--optimizer", type=click.Choice(["sgd", "adamw"]), default="sgd", show_default=True,
+              help="adamw was measured with --lr 1e-3 (the default --lr is SGD's) and lost: bench/ABLATION.md.")
 @click.option("--ema/--no-ema", "average", default=True, show_default=True,
               help="Validate and keep the running average of the weights rather than the latest ones.")
 @click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
