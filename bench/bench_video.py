@@ -123,6 +123,7 @@ def run() -> list[Row]:
     writer = cv2.VideoWriter(str(tmp / "enc.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (WIDTH, HEIGHT))
     rows.append(Row("  encode one frame (mp4v)", _ms(lambda: writer.write(frame))[0], "ms", "wall"))
     writer.release()
-    raw_nms = _ms(lambda: postprocess(raw, detector.model.anchors, detector.class_names, 0.25, 0.45))[0]
+    raw_nms = _ms(lambda: postprocess(raw, detector.model.anchors, detector.model.config.cell_margin,
+                                      detector.class_names, 0.25, 0.45))[0]
     rows.append(Row("  postprocess (decode + rotated NMS) alone", raw_nms, "ms", "wall"))
     return rows

@@ -63,14 +63,14 @@ def torch_threads(n: int):
         torch.set_num_threads(before)
 
 
-def postprocess(raw: torch.Tensor, anchors: torch.Tensor, class_names, conf: float, iou: float,
+def postprocess(raw: torch.Tensor, anchors: torch.Tensor, cell_margin: float, class_names, conf: float, iou: float,
                 pre_nms: int = 1000, max_det: int = 100) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Raw head output (B, H, W, A, 6 + C) -> per image (rboxes (K,5) canvas px, scores (K,), classes (K,)).
 
     Score = confidence x best class probability; the ``pre_nms`` best above ``conf`` go to rotated NMS,
     per class (rectangle IoU for rectangles, ellipse IoU for ellipses); the ``max_det`` best survive.
     """
-    rboxes, obj, cls_p = decode(raw.float(), anchors)
+    rboxes, obj, cls_p = decode(raw.float(), anchors, cell_margin=cell_margin)
     best_p, best_c = cls_p.max(dim=-1)
     scores = obj * best_p
     out = []
@@ -136,8 +136,9 @@ class Detector:
             canvas, _, A = prepare(image, np.zeros((0, 6)), self.size)
         x = torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1)))[None].to(self.device).float() / 255
         raw = self.model(x)
-        (rboxes, scores, classes), = postprocess(raw, self.model.anchors, self.class_names,
-                                                 self.conf if conf is None else conf, self.iou if iou is None else iou)
+        (rboxes, scores, classes), = postprocess(raw, self.model.anchors, self.model.config.cell_margin,
+                                                 self.class_names, self.conf if conf is None else conf,
+                                                 self.iou if iou is None else iou)
         if not len(rboxes):
             return []
         A_inv = cv2.invertAffineTransform(A)

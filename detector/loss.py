@@ -5,13 +5,18 @@ highest centred rotated IoU (so matching is already periodic in angle). Beyond t
 ``positive_iou`` also makes every other anchor of that cell with centred IoU >= it responsible: more
 positives per object, so a from-scratch run learns sooner (cpu preset, 1,200 rendered images, 416:
 val mAP@0.5 0.12 vs 0.02 after 4 epochs; 0.33 after 8 epochs, which single-anchor assignment
-reached only after 11). Terms, summed and divided by the batch size:
+reached only after 11). With a cell margin m > 0 (:mod:`detector.model`), the cells beside the centre
+cell that lie nearer than m cells to the centre, across the border the centre is near, are responsible
+as well, with the same anchors: YOLOv5's three cells per label. Terms, summed and divided by the batch size:
 
-* centre: binary cross-entropy between sigmoid(tx), sigmoid(ty) and the centre's offset in its cell;
+* centre: binary cross-entropy between sigmoid(tx), sigmoid(ty) and the centre's offset in its cell,
+  mapped to [0, 1] as the decoding's cell margin m does, (offset + m) / (1 + 2m);
 * size: squared error on sqrt(w), sqrt(h), both in grid cells (so their scale matches the offsets');
 * angle: ``paper`` -- binary cross-entropy between atan(ta)/pi + 1/2 and the label's offset from the
   anchor mapped the same way, (angle - angle_a)/180 + 1/2; ``periodic`` -- see below;
-* confidence: binary cross-entropy, target 1 for responsible predictors and 0 for the rest, except
+* confidence: binary cross-entropy, target 1 for responsible predictors (or, with ``iou_objectness``,
+  the rotated IoU of the box each predicts with its label, as YOLOv5 does, so that the confidence ranks
+  boxes by how well they fit) and 0 for the rest, except
   predictors whose decoded box already overlaps a label (rotated IoU > ``ignore_iou``), which are not
   pushed either way (YOLOv3);
 * classes: binary cross-entropy per class (one-hot target).
@@ -50,8 +55,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, decode
-from synthgen.geometry import angle_diff_deg, angle_period, rbox_iou_matrix
+from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, cell_offset, decode
+from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_pairwise, rbox_iou_matrix, rbox_iou_pairwise
 
 ANGLE_LOSSES = ("paper", "periodic")
 
@@ -77,18 +82,20 @@ class Targets:
     gx: torch.Tensor
     a: torch.Tensor
     cls: torch.Tensor
-    offset_xy: torch.Tensor  # (M, 2) centre offsets within the cell, [0, 1)
+    offset_xy: torch.Tensor  # (M, 2) centre offsets from the cell's corner, in cells: [-m, 1 + m)
     wh_cells: torch.Tensor  # (M, 2) target w, h in grid cells (parameterisation chosen for the anchor)
     dangle_deg: torch.Tensor  # (M,) target angle offset from the anchor, [-90, 90)
     angle_k: torch.Tensor  # (M,) 2 (period 180), 4 (period 90) or 0 (no angle: circle)
 
 
 def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, int], mode: str,
-                  positive_iou: float | None = None) -> Targets:
+                  positive_iou: float | None = None, cell_margin: float = 0.0) -> Targets:
     """Assign labels ``(N, 7) [batch, cls, cx, cy, w, h, angle_deg]`` (input px) to predictors.
 
     Each label's responsible predictor is its cell's anchor of highest centred rotated IoU; with
-    ``positive_iou``, every other anchor of that cell whose IoU reaches it is made responsible too.
+    ``positive_iou``, every other anchor of that cell whose IoU reaches it is made responsible too; with
+    ``cell_margin`` m > 0, the same anchors of the horizontal and the vertical neighbour cell nearer than
+    m to the centre (module docstring).
     """
     if mode not in ANGLE_LOSSES:
         raise ValueError(f"angle loss must be one of {ANGLE_LOSSES}, got {mode!r}")
@@ -106,6 +113,17 @@ def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, 
     lab = lab[rows]
     cx, cy = lab[:, 2] / OUTPUT_STRIDE, lab[:, 3] / OUTPUT_STRIDE
     gx, gy = np.clip(np.floor(cx), 0, gw - 1), np.clip(np.floor(cy), 0, gh - 1)
+    if cell_margin > 0:
+        fx, fy = cx - gx, cy - gy
+        step_x = np.where(fx < cell_margin, -1, np.where(fx > 1 - cell_margin, 1, 0))
+        step_y = np.where(fy < cell_margin, -1, np.where(fy > 1 - cell_margin, 1, 0))
+        beside_x = (step_x != 0) & (gx + step_x >= 0) & (gx + step_x < gw)
+        beside_y = (step_y != 0) & (gy + step_y >= 0) & (gy + step_y < gh)
+        keep = np.concatenate([np.ones(len(lab), bool), beside_x, beside_y])
+        lab, a = np.concatenate([lab] * 3)[keep], np.concatenate([a] * 3)[keep]
+        cx, cy = np.concatenate([cx] * 3)[keep], np.concatenate([cy] * 3)[keep]
+        gx = np.concatenate([gx, gx + step_x, gx])[keep]
+        gy = np.concatenate([gy, gy, gy + step_y])[keep]
     w, h, angle = lab[:, 4], lab[:, 5], lab[:, 6]
     d0 = angle_diff_deg(angle, anc[a, 2])
     if mode == "periodic":
@@ -120,7 +138,7 @@ def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, 
     return Targets(
         b=t(lab[:, 0], torch.long), gy=t(gy, torch.long), gx=t(gx, torch.long), a=t(a, torch.long),
         cls=t(lab[:, 1], torch.long),
-        offset_xy=t(np.stack([cx - gx, cy - gy], axis=1)).clamp(0, 1),
+        offset_xy=t(np.stack([cx - gx, cy - gy], axis=1)).clamp(-cell_margin, 1 + cell_margin),
         wh_cells=t(np.stack([tw, th], axis=1) / OUTPUT_STRIDE),
         dangle_deg=t(dangle), angle_k=t(k))
 
@@ -137,10 +155,11 @@ def angle_term(pred_offset_rad: torch.Tensor, targets: Targets, mode: str) -> to
                        torch.zeros_like(pred_offset_rad))
 
 
-def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, ignore_iou: float) -> torch.Tensor:
+def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, ignore_iou: float,
+                cell_margin: float) -> torch.Tensor:
     """(B, H, W, A) True where a decoded prediction overlaps some label of its image above ``ignore_iou``."""
     with torch.no_grad():
-        rboxes, _, _ = decode(raw.detach().float(), anchors)
+        rboxes, _, _ = decode(raw.detach().float(), anchors, cell_margin=cell_margin)
         mask = torch.zeros(rboxes.shape[:-1], dtype=torch.bool, device=raw.device)
         for b in labels[:, 0].unique().long().tolist():
             gts = labels[labels[:, 0] == b][:, 2:7]
@@ -150,35 +169,61 @@ def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, 
     return mask
 
 
+def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_margin: float) -> torch.Tensor:
+    """(M,) rotated IoU, without gradient, of the box each responsible predictor decodes (raw ``p``, its
+    anchors ``anc``) with its label: the ellipse IoU for ellipses, the rectangle IoU for rectangles."""
+    with torch.no_grad():
+        cells = torch.stack([targets.gx, targets.gy], dim=1).to(p)
+        centre = (cell_offset(p[:, 0:2].float(), cell_margin) + cells) * OUTPUT_STRIDE
+        size = anc[:, :2] * torch.exp(p[:, 2:4].float().clamp(max=4.0))
+        angle = anc[:, 2] + torch.rad2deg(torch.atan(p[:, 4].float()))
+        pred = torch.cat([centre, size, angle[:, None]], dim=1).double()
+        label = torch.cat([(targets.offset_xy.to(p) + cells) * OUTPUT_STRIDE, targets.wh_cells.to(p) * OUTPUT_STRIDE,
+                           (anc[:, 2] + targets.dangle_deg.to(p))[:, None]], dim=1).double()
+        iou = torch.zeros(len(p), dtype=torch.float64, device=p.device)
+        ellipse = targets.cls == CLASS_NAMES.index("ellipse")
+        if ellipse.any():
+            iou[ellipse] = ellipse_iou_pairwise(pred[ellipse], label[ellipse])
+        if (~ellipse).any():
+            iou[~ellipse] = rbox_iou_pairwise(pred[~ellipse], label[~ellipse])
+        return iou.clamp(0, 1).to(p.dtype)
+
+
 def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tensor, mode: str = "periodic",
                    weights: LossWeights = LossWeights(), ignore_iou: float = 0.5,
-                   positive_iou: float | None = None) -> tuple[torch.Tensor, dict]:
+                   positive_iou: float | None = None, cell_margin: float = 0.0,
+                   iou_objectness: bool = False) -> tuple[torch.Tensor, dict]:
     """Total loss (scalar) and its terms, for raw head output (B, H, W, A, 6 + C) and labels (N, 7)
-    ``[batch, cls, cx, cy, w, h, angle_deg]``, or (N, 8) with an ignore flag last (module docstring)."""
+    ``[batch, cls, cx, cy, w, h, angle_deg]``, or (N, 8) with an ignore flag last (module docstring).
+    ``cell_margin`` must be the model's (:class:`detector.model.ModelConfig`)."""
     raw = raw.float()
     batch, gh, gw, _, _ = raw.shape
     flagged = labels[:, 7] > 0 if labels.shape[1] > 7 else torch.zeros(len(labels), dtype=torch.bool,
                                                                         device=labels.device)
     labels = labels[:, :7]
-    tg = build_targets(labels[~flagged], anchors, (gh, gw), mode, positive_iou)
+    tg = build_targets(labels[~flagged], anchors, (gh, gw), mode, positive_iou, cell_margin)
     tg = Targets(**{k: v.to(raw.device) for k, v in tg.__dict__.items()})
+    p = raw[tg.b, tg.gy, tg.gx, tg.a]  # (M, 6 + C)
+    anc = anchors.to(raw)[tg.a]
     obj_target = torch.zeros(raw.shape[:-1], device=raw.device)
-    noobj = ~ignore_mask(raw, anchors, labels, ignore_iou) if len(labels) else torch.ones_like(obj_target, dtype=torch.bool)
-    obj_target[tg.b, tg.gy, tg.gx, tg.a] = 1.0
-    noobj[tg.b, tg.gy, tg.gx, tg.a] = False
+    positive = torch.zeros(raw.shape[:-1], dtype=torch.bool, device=raw.device)
+    noobj = (~ignore_mask(raw, anchors, labels, ignore_iou, cell_margin) if len(labels)
+             else torch.ones_like(obj_target, dtype=torch.bool))
+    obj_target[tg.b, tg.gy, tg.gx, tg.a] = predicted_iou(p, anc, tg, cell_margin) if iou_objectness else 1.0
+    positive[tg.b, tg.gy, tg.gx, tg.a] = True
+    noobj[positive] = False
     if flagged.any():
-        ignored = build_targets(labels[flagged], anchors, (gh, gw), mode, positive_iou)
+        ignored = build_targets(labels[flagged], anchors, (gh, gw), mode, positive_iou, cell_margin)
         at = [i.to(raw.device) for i in (ignored.b, ignored.gy, ignored.gx, ignored.a)]
         noobj[tuple(at)] = False
 
-    p = raw[tg.b, tg.gy, tg.gx, tg.a]  # (M, 6 + C)
-    anc = anchors.to(raw)[tg.a]
-    centre = F.binary_cross_entropy_with_logits(p[:, 0:2], tg.offset_xy, reduction="sum")
+    centre = F.binary_cross_entropy_with_logits(p[:, 0:2], (tg.offset_xy + cell_margin) / (1 + 2 * cell_margin),
+                                                reduction="sum")
     wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=4.0))
     size = ((wh_pred.sqrt() - tg.wh_cells.sqrt()) ** 2).sum()
     angle = angle_term(torch.atan(p[:, 4]), tg, mode).sum()
     obj_logit = raw[..., 5]
-    obj = F.binary_cross_entropy_with_logits(obj_logit[obj_target > 0], obj_target[obj_target > 0], reduction="sum")
+    obj = F.binary_cross_entropy_with_logits(obj_logit[positive], obj_target[positive], reduction="sum")
     noobj_loss = F.binary_cross_entropy_with_logits(obj_logit[noobj], obj_target[noobj], reduction="sum")
     cls = F.binary_cross_entropy_with_logits(p[:, BOX_FIELDS:], F.one_hot(tg.cls, raw.shape[-1] - BOX_FIELDS).to(p),
                                              reduction="sum")

@@ -9,11 +9,16 @@ Presets share one topology and differ in width and depth:
   900 steps at 416, 1,457 at 320 and 2,498 at 256 and scored held-out mAP@0.5 0.115, 0.160 and 0.212
   (``bench/ABLATION.md``); a 640x480 frame's smallest tops (20 px) are still 8 px at 256.
 
-Head decoding (per cell (cx, cy) and rotated anchor (pw, ph, angle_a)), in input pixels::
+Head decoding (per cell (cx, cy) and rotated anchor (pw, ph, angle_a)), in input pixels, with the
+config's cell margin m::
 
-    bx = (sigmoid(tx) + cx) * stride      bw = pw * exp(tw)
-    by = (sigmoid(ty) + cy) * stride      bh = ph * exp(th)
+    bx = ((1 + 2m) sigmoid(tx) - m + cx) * stride      bw = pw * exp(tw)
+    by = ((1 + 2m) sigmoid(ty) - m + cy) * stride      bh = ph * exp(th)
     angle = angle_a + atan(ta)  (degrees; wrapped into [-90, 90) by geometry.normalize_rbox)
+
+m = 0 is the paper's (a centre stays inside its cell); m = 0.5 is YOLOv5's, which lets the cells next
+to a centre predict it too, so the loss can give each label three cells instead of one
+(:mod:`detector.loss`).
 
 The predicted (w, h) need not satisfy w >= h; decoded boxes are normalised before they leave the
 detector, so every output follows the convention of :mod:`synthgen.geometry`.
@@ -48,6 +53,7 @@ class ModelConfig:
     num_classes: int = len(CLASS_NAMES)
     num_sizes: int = 3  # k of the k-means anchor sizes
     angles: tuple[float, ...] = (-90.0, -60.0, -30.0, 0.0, 30.0, 60.0)  # anchor orientations, degrees
+    cell_margin: float = 0.0  # how far (in cells) a predicted centre may leave its cell: 0 (paper) or 0.5
 
     @property
     def num_anchors(self) -> int:
@@ -109,15 +115,22 @@ class RotatedDetector(nn.Module):
         return self.head(fm1, self.inception(fm2), fm3)
 
 
-def decode(raw: torch.Tensor, anchors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def cell_offset(t: torch.Tensor, cell_margin: float) -> torch.Tensor:
+    """A raw centre output -> the centre's offset from its cell's corner, in cells: (-m, 1 + m)."""
+    return (1 + 2 * cell_margin) * torch.sigmoid(t) - cell_margin
+
+
+def decode(raw: torch.Tensor, anchors: torch.Tensor, *, cell_margin: float
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Raw head output -> (rboxes (B,H,W,A,5) input px/deg, confidence (B,H,W,A), class probs (B,H,W,A,C)).
 
     Angles are ``angle_a + atan(ta)`` without wrapping; callers normalise before use as labels.
+    ``cell_margin``: the model config's (module docstring).
     """
     b, h, w, a, _ = raw.shape
     ys, xs = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
-    cx = (torch.sigmoid(raw[..., 0]) + xs[None, :, :, None]) * OUTPUT_STRIDE
-    cy = (torch.sigmoid(raw[..., 1]) + ys[None, :, :, None]) * OUTPUT_STRIDE
+    cx = (cell_offset(raw[..., 0], cell_margin) + xs[None, :, :, None]) * OUTPUT_STRIDE
+    cy = (cell_offset(raw[..., 1], cell_margin) + ys[None, :, :, None]) * OUTPUT_STRIDE
     bw = anchors[:, 0] * torch.exp(raw[..., 2].clamp(max=MAX_LOG_SCALE))
     bh = anchors[:, 1] * torch.exp(raw[..., 3].clamp(max=MAX_LOG_SCALE))
     angle = anchors[:, 2] + torch.rad2deg(torch.atan(raw[..., 4]))

@@ -44,6 +44,7 @@ import os
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -181,7 +182,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           budget: float | None = None, batch: int = 8, img: int | None = None, device: str = "auto",
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
-          positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True) -> dict:
+          positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
+          neighbour_cells: bool = False, iou_objectness: bool = False) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -191,6 +193,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     Without it, an ``OUT`` that already holds a run is refused rather than overwritten.
     ``optimizer``: ``sgd`` (momentum, Nesterov) or ``adamw`` (decoupled weight decay).
     ``average``: validate and keep the running average of the weights (:mod:`detector.ema`).
+    ``neighbour_cells``: a cell margin of 0.5, so that three cells answer for each label; ``iou_objectness``:
+    the confidence target of a responsible predictor is its box's IoU with the label (:mod:`detector.loss`).
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -235,16 +239,19 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         config = ModelConfig.from_json(ckpt["config"])
         stored = ckpt["args"]
         kept_flags = (stored["preset"], stored["angle_loss"], stored.get("positive_iou"),
-                      stored.get("optimizer", "sgd"), stored.get("average", False))
-        if kept_flags != (preset, angle_loss, positive_iou, optimizer, average):
+                      stored.get("optimizer", "sgd"), stored.get("average", False),
+                      stored.get("neighbour_cells", False), stored.get("iou_objectness", False))
+        if kept_flags != (preset, angle_loss, positive_iou, optimizer, average, neighbour_cells, iou_objectness):
+            no = lambda on: "" if on else "no-"  # noqa: E731
             raise UserError(f"{last} was trained with --preset {kept_flags[0]} --angle-loss {kept_flags[1]}"
                             f" --positive-iou {kept_flags[2]} --optimizer {kept_flags[3]}"
-                            f" --{'' if kept_flags[4] else 'no-'}ema; resume with the same flags or choose "
+                            f" --{no(kept_flags[4])}ema --{no(kept_flags[5])}neighbour-cells"
+                            f" --{no(kept_flags[6])}iou-objectness; resume with the same flags or choose "
                             "another --out")
         anchors = torch.as_tensor(ckpt["anchors"])
     else:
         ckpt = None
-        config = preset_config(preset, img)
+        config = replace(preset_config(preset, img), cell_margin=0.5 if neighbour_cells else 0.0)
         wh = canvas_label_sizes(records, config.img)
         try:
             anchors = torch.from_numpy(fit_anchors(wh, config.num_sizes, config.angles, np.random.default_rng([seed, 1])))
@@ -297,7 +304,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     args = {"data": [s.spec() for s in sources], "preset": preset, "epochs": epochs, "budget_s": plan.budget_s,
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
-            "positive_iou": positive_iou, "optimizer": optimizer, "average": average, "processes": world}
+            "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
+            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
@@ -321,7 +329,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             x = images.to(dev, non_blocking=True).float() / 255
             with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
                 raw = trained(x)
-            loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou)
+            loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou,
+                                          cell_margin=config.cell_margin, iou_objectness=iou_objectness)
             step_rule.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(step_rule)

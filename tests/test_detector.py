@@ -136,7 +136,7 @@ def test_paper_preset_is_full_darknet53():
 def test_decode_of_zero_outputs_is_the_anchor_at_the_cell_centre():
     anchors = torch.tensor([[40.0, 20.0, 30.0], [10.0, 10.0, -60.0]])
     raw = torch.zeros(1, 2, 3, 2, 8)
-    rboxes, obj, cls = decode(raw, anchors)
+    rboxes, obj, cls = decode(raw, anchors, cell_margin=0.0)
     assert torch.allclose(rboxes[0, 1, 2, 0], torch.tensor([2.5 * 16, 1.5 * 16, 40.0, 20.0, 30.0]))
     assert torch.allclose(rboxes[0, 0, 0, 1], torch.tensor([8.0, 8.0, 10.0, 10.0, -60.0]))
     assert torch.allclose(obj, torch.full_like(obj, 0.5)) and cls.shape == (1, 2, 3, 2, 2)
@@ -248,7 +248,7 @@ def test_loss_gradient_vanishes_on_the_encoded_target(mode):
     loss.backward()
     assert torch.allclose(raw.grad[b, gy, gx, a, 0:5], torch.zeros(5), atol=1e-5)
     assert terms["size"] < 1e-10 and terms["angle"] < 2e-5 + (1.0 if mode == "paper" else 0.0)
-    rboxes, _, _ = decode(raw.detach(), ANCHORS)
+    rboxes, _, _ = decode(raw.detach(), ANCHORS, cell_margin=0.0)
     from synthgen.geometry import normalize_rbox
     assert np.allclose(normalize_rbox(rboxes[b, gy, gx, a].double().numpy()), label[0, 2:].numpy(), atol=1e-3)
 
