@@ -38,12 +38,15 @@ from synthgen.options import SEED
               help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5).")
 @click.option("--iou-objectness/--no-iou-objectness", default=False, show_default=True,
               help="Train a responsible predictor's confidence towards its box's IoU with the label, not 1.")
+@click.option("--rect/--square", default=False, show_default=True,
+              help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
+                   "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, average, angle_loss, positive_iou,
-          neighbour_cells, iou_objectness, seed, workers, no_augment, resume):
+          neighbour_cells, iou_objectness, rect, seed, workers, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
@@ -51,7 +54,7 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, 
                        budget=None if budget is None else parse_duration(budget), batch=batch, img=img, device=device,
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                        augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
-                       neighbour_cells=neighbour_cells, iou_objectness=iou_objectness)
+                       neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -4,7 +4,12 @@ Every geometric change of an image is one pixel-space similarity ``A`` (2x3) app
 with ``cv2.warpAffine`` and to its labels with :func:`synthgen.geometry.transform_rbox`, so the two can
 never disagree: the letterbox (scale the longer side to ``size``, centre, pad grey), then for training
 a random scale with a translation that keeps every label inside the canvas (labels are never cut),
-left-right and up-down flips and quarter turns. HSV jitter changes colours only. Images stay in
+left-right and up-down flips and, on a square canvas, quarter turns. HSV jitter changes colours only.
+
+The canvas is the ``size`` square, or the rectangle :func:`training_canvas` chooses when every image of a
+training set has one shape: a 640x480 set letterboxed to 256 fills 256x192 of the 256x256 square, and
+the network is fully convolutional, so the rectangle gives the same scale at 3/4 of the pixels, hence
+of the time of a training step. Images stay in
 OpenCV's BGR order throughout: the network is trained on what ``cv2.imread`` gives.
 """
 
@@ -100,7 +105,7 @@ def letterbox_matrix(width: int, height: int, size: int, canvas: tuple[int, int]
 def warp(image: np.ndarray, A: np.ndarray, canvas: int | tuple[int, int]) -> np.ndarray:
     """The image mapped by ``A`` onto a canvas of ``canvas`` px (a square side, or (width, height)),
     uncovered pixels grey."""
-    size = (canvas, canvas) if isinstance(canvas, (int, np.integer)) else tuple(canvas)
+    size = canvas_size(canvas)
     return cv2.warpAffine(image, np.asarray(A, dtype=np.float64)[:2], size, flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=(PAD_VALUE,) * 3)
 
@@ -118,29 +123,51 @@ class Augmentation:
     value: float = 0.3
 
 
-def augment_matrix(rng: np.random.Generator, size: int, rboxes: np.ndarray, aug: Augmentation) -> np.ndarray:
-    """A random similarity (3x3) on the canvas that keeps all of ``rboxes`` (canvas px) inside it."""
-    centre = (size - 1) / 2
+def canvas_size(canvas: int | tuple[int, int]) -> tuple[int, int]:
+    """(width, height) of a canvas given as a square's side or as (width, height)."""
+    return (int(canvas), int(canvas)) if isinstance(canvas, (int, np.integer)) else (int(canvas[0]), int(canvas[1]))
+
+
+def fitted_canvas(width: int, height: int, size: int) -> tuple[int, int]:
+    """The smallest canvas of multiples of 32 that holds a ``width`` x ``height`` image letterboxed to ``size``."""
+    scale = size / max(width, height)
+    return int(np.ceil(scale * width / 32) * 32), int(np.ceil(scale * height / 32) * 32)
+
+
+def training_canvas(records: list[ImageRecord], size: int) -> tuple[int, int]:
+    """The training canvas (width, height): the fitted rectangle when all ``records`` share one image
+    shape (the usual rendered or captured set), else the ``size`` square."""
+    shapes = {(r.width, r.height) for r in records}
+    return fitted_canvas(*shapes.pop(), size) if len(shapes) == 1 else (size, size)
+
+
+def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], rboxes: np.ndarray,
+                   aug: Augmentation) -> np.ndarray:
+    """A random similarity (3x3) on the canvas (a square's side, or (width, height)) that keeps all of
+    ``rboxes`` (canvas px) inside it; quarter turns only on a square, which they map onto itself."""
+    width, height = canvas_size(canvas)
+    extent = np.array([width - 1, height - 1], dtype=np.float64)
+    centre = extent / 2
     scale = rng.uniform(*aug.scale)
-    lo, hi = np.full(2, -aug.translate * size), np.full(2, aug.translate * size)
+    lo, hi = -aug.translate * (extent + 1), aug.translate * (extent + 1)
     if len(rboxes):
         corners = rbox_to_polygon(rboxes).reshape(-1, 2)
         c_min, c_max = corners.min(axis=0), corners.max(axis=0)
-        scale = min(scale, *((size - 1) / np.maximum(c_max - c_min, 1e-9)))
-        # after scaling about the centre, the translation range that keeps every corner in [0, size - 1]
+        scale = min(scale, *(extent / np.maximum(c_max - c_min, 1e-9)))
+        # after scaling about the centre, the translation range that keeps every corner on the canvas
         feasible_lo = -(centre + scale * (c_min - centre))
-        feasible_hi = (size - 1) - (centre + scale * (c_max - centre))
+        feasible_hi = extent - (centre + scale * (c_max - centre))
         lo, hi = np.maximum(lo, feasible_lo), np.minimum(hi, feasible_hi)
         empty = lo > hi
         lo[empty] = hi[empty] = np.clip(0.0, feasible_lo, feasible_hi)[empty]
     t = rng.uniform(lo, hi)
     M = as_homogeneous(affine_similarity(scale, 0.0, centre * (1 - scale) + t))
     if aug.flips and rng.random() < 0.5:
-        M = as_homogeneous(affine_flip_lr(size)) @ M
+        M = as_homogeneous(affine_flip_lr(width)) @ M
     if aug.flips and rng.random() < 0.5:
-        M = as_homogeneous(affine_flip_ud(size)) @ M
-    if aug.turns:
-        M = as_homogeneous(affine_rot90(int(rng.integers(4)), size, size)) @ M
+        M = as_homogeneous(affine_flip_ud(height)) @ M
+    if aug.turns and width == height:
+        M = as_homogeneous(affine_rot90(int(rng.integers(4)), width, height)) @ M
     return M
 
 
@@ -158,18 +185,21 @@ def hsv_jitter(image: np.ndarray, rng: np.random.Generator, aug: Augmentation) -
 
 
 def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Generator | None = None,
-            aug: Augmentation = Augmentation()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Letterbox (and, given ``rng``, augment) one image and its labels ``(N, 6)``.
+            aug: Augmentation = Augmentation(), canvas: tuple[int, int] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Letterbox (and, given ``rng``, augment) one image and its labels ``(N, 6)``: the longer side scaled
+    to ``size``, centred on ``canvas`` (width, height; default the ``size`` square), which must hold it.
 
-    Returns the canvas (size, size, 3), the labels in canvas px, and the similarity A (2x3) that maps
-    image px to canvas px (its inverse brings detections back).
+    Returns the canvas image (height, width, 3), the labels in canvas px, and the similarity A (2x3) that
+    maps image px to canvas px (its inverse brings detections back).
     """
     h, w = image.shape[:2]
-    A = as_homogeneous(letterbox_matrix(w, h, size))
+    canvas = canvas or (size, size)
+    A = as_homogeneous(letterbox_matrix(w, h, size, canvas))
     labels = np.asarray(labels, dtype=np.float64).reshape(-1, 6)
     if rng is not None:
-        A = augment_matrix(rng, size, transform_rbox(labels[:, 1:], A).reshape(-1, 5), aug) @ A
-    canvas = warp(image, A, size)
+        A = augment_matrix(rng, canvas, transform_rbox(labels[:, 1:], A).reshape(-1, 5), aug) @ A
+    canvas = warp(image, A, canvas)
     if rng is not None:
         canvas = hsv_jitter(canvas, rng, aug)
     out = labels.copy()
@@ -179,15 +209,17 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
 
 
 class RboxDataset(torch.utils.data.Dataset):
-    """Letterboxed (and optionally augmented) images as uint8 (3, S, S) BGR tensors with (N, 7) labels:
-    ``[class, cx, cy, w, h, angle_deg, ignore]`` in canvas px.
+    """Letterboxed (and optionally augmented) images as uint8 (3, H, W) BGR tensors on ``canvas`` (W, H;
+    default the ``size`` square) with (N, 7) labels ``[class, cx, cy, w, h, angle_deg, ignore]`` in canvas px.
 
     Augmentation of item i in epoch e draws from ``default_rng([seed, e, i])`` alone, so a resumed run
     sees exactly the images an uninterrupted one would.
     """
 
-    def __init__(self, records: list[ImageRecord], size: int, augment: Augmentation | None = None, seed: int = 0):
+    def __init__(self, records: list[ImageRecord], size: int, augment: Augmentation | None = None, seed: int = 0,
+                 canvas: tuple[int, int] | None = None):
         self.records, self.size, self.augment, self.seed, self.epoch = records, size, augment, seed, 0
+        self.canvas = canvas
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -198,7 +230,8 @@ class RboxDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int):
         rec = self.records[i]
         rng = np.random.default_rng([self.seed, self.epoch, i]) if self.augment is not None else None
-        canvas, labels, _ = prepare(read_image(rec.path), rec.labels, self.size, rng, self.augment or Augmentation())
+        canvas, labels, _ = prepare(read_image(rec.path), rec.labels, self.size, rng, self.augment or Augmentation(),
+                                    self.canvas)
         labels = np.hstack([labels, rec.targets[:, 6:]])
         return torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1))), torch.from_numpy(labels).float()
 

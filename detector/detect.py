@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import torch
 
-from detector.data import letterbox_matrix, prepare, warp
+from detector.data import fitted_canvas, letterbox_matrix, prepare, warp
 from detector.model import ModelConfig, RotatedDetector, decode
 from synthgen import atomic
 from synthgen.errors import UserError, output_folder, warn
@@ -107,8 +107,7 @@ def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray
     (``python -m bench video`` times the network on both).
     """
     h, w = image.shape[:2]
-    scale = size / max(w, h)
-    canvas = tuple(int(np.ceil(scale * n / 32) * 32) for n in (w, h))
+    canvas = fitted_canvas(w, h, size)
     A = letterbox_matrix(w, h, size, canvas)
     return warp(image, A, canvas), A
 

@@ -52,7 +52,7 @@ import torch
 
 from detector import ddp
 from detector.anchors import fit_anchors
-from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate, load_split
+from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate, load_split, training_canvas
 from detector.detect import Detector, load_checkpoint, resolve_device
 from detector.ema import WeightAverage
 from detector.evaluate import compute_metrics, run_detector
@@ -148,16 +148,36 @@ class Plan:
                 "step_s": float(np.mean(self.step_s[-PACE_STEPS:])) if self.step_s else None, "end_s": self.end_s}
 
 
+RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
+                "rect")  # what a resumed run may not change
+OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
+                 "iou_objectness": False, "rect": False}  # what runs from before a flag existed did
+
+
+def flag_words(flags: dict) -> str:
+    """``RESUME_FLAGS`` as typed: ``--preset cpu ... --no-ema --rect``."""
+    switch = {"average": "ema", "neighbour_cells": "neighbour-cells", "iou_objectness": "iou-objectness", "rect": "rect"}
+    words = []
+    for key in RESUME_FLAGS:
+        value = flags.get(key)
+        if key in switch:
+            words.append(f"--{'' if value else 'no-'}{switch[key]}")
+        else:
+            words.append(f"--{key.replace('_', '-')} {value}")
+    return " ".join(words)
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     """``torch.save`` atomically (a killed run never leaves a truncated checkpoint)."""
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
 
-def validate(model: RotatedDetector, records, device) -> dict:
-    """mAP of the model as it stands on ``records`` (eval mode, low confidence threshold)."""
+def validate(model: RotatedDetector, records, device, rect: bool) -> dict:
+    """mAP of the model as it stands on ``records`` (eval mode, low confidence threshold), each image on
+    the square canvas or, with ``rect``, on its fitted rectangle."""
     was_training = model.training
-    detector = Detector(model, CLASS_NAMES, device, conf=0.01)
+    detector = Detector(model, CLASS_NAMES, device, conf=0.01, rect=rect)
     predictions, _ = run_detector(detector, records, desc="val")
     model.train(was_training)
     return compute_metrics(predictions, [r.targets for r in records])[0]
@@ -183,7 +203,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
-          neighbour_cells: bool = False, iou_objectness: bool = False) -> dict:
+          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = False) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -195,6 +215,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``average``: validate and keep the running average of the weights (:mod:`detector.ema`).
     ``neighbour_cells``: a cell margin of 0.5, so that three cells answer for each label; ``iou_objectness``:
     the confidence target of a responsible predictor is its box's IoU with the label (:mod:`detector.loss`).
+    ``rect``: train (and validate) on the rectangular canvas that fits the images (:func:`detector.data.
+    training_canvas`), not the square.
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -230,6 +252,9 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     rank, world = ddp.start(dev)
     if batch < world:
         raise UserError(f"--batch {batch} is smaller than the {world} training processes; give each at least one image")
+    given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
+                   "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
+                   "rect": rect}
     last = out / "last.pt"
     if last.exists() and not resume:
         raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
@@ -238,15 +263,9 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         ckpt = load_checkpoint(last, "cpu")
         config = ModelConfig.from_json(ckpt["config"])
         stored = ckpt["args"]
-        kept_flags = (stored["preset"], stored["angle_loss"], stored.get("positive_iou"),
-                      stored.get("optimizer", "sgd"), stored.get("average", False),
-                      stored.get("neighbour_cells", False), stored.get("iou_objectness", False))
-        if kept_flags != (preset, angle_loss, positive_iou, optimizer, average, neighbour_cells, iou_objectness):
-            no = lambda on: "" if on else "no-"  # noqa: E731
-            raise UserError(f"{last} was trained with --preset {kept_flags[0]} --angle-loss {kept_flags[1]}"
-                            f" --positive-iou {kept_flags[2]} --optimizer {kept_flags[3]}"
-                            f" --{no(kept_flags[4])}ema --{no(kept_flags[5])}neighbour-cells"
-                            f" --{no(kept_flags[6])}iou-objectness; resume with the same flags or choose "
+        kept_flags = {**OLD_RUN_FLAGS, **{k: stored[k] for k in RESUME_FLAGS if k in stored}}
+        if kept_flags != given_flags:
+            raise UserError(f"{last} was trained with {flag_words(kept_flags)}; resume with the same flags or choose "
                             "another --out")
         anchors = torch.as_tensor(ckpt["anchors"])
     else:
@@ -295,7 +314,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     kept_model = model if averaged is None else averaged.model  # what validation scores and checkpoints keep
     trained = ddp.wrap(model, dev)
 
-    dataset = RboxDataset(records, config.img, Augmentation() if augment else None, seed)
+    canvas = training_canvas(records, config.img) if rect else (config.img, config.img)
+    dataset = RboxDataset(records, config.img, Augmentation() if augment else None, seed, canvas)
     fractions = [s.fraction for s in sources]
     steps_per_epoch = len(ddp.ShardedBatches(list(MixedBatches(sizes, fractions, batch, np.random.default_rng(0))),
                                              rank, world))
@@ -305,7 +325,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
-            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "processes": world}
+            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect, "canvas": list(canvas),
+            "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
@@ -353,7 +374,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         t_end = time.perf_counter()
         row = {"epoch": epoch + 1, "iterations": iteration, "lr": rate, **{k: v / steps for k, v in sums.items()}}
         if rank == 0:
-            val = validate(kept_model, val_records, dev) if val_records else None
+            val = validate(kept_model, val_records, dev, rect) if val_records else None
             row["val_mAP@0.5"] = val["mAP@0.5"] if val else None
             row["val_mAP@0.5:0.95"] = val["mAP@0.5:0.95"] if val else None
         history.append(row)

@@ -21,7 +21,7 @@ from detector.data import Augmentation, RboxDataset, collate, load_split, prepar
 from detector.detect import Detection, torch_threads
 from detector.ema import MAX_DECAY, WeightAverage
 from detector.evaluate import average_precision, compute_metrics
-from detector.loss import angle_term, build_targets, detection_loss
+from detector.loss import angle_term, build_targets, detection_loss, predicted_iou
 from detector.model import PRESETS, RotatedDetector, decode, preset_config
 from synthgen.errors import UserError
 from synthgen.geometry import rbox_to_polygon
@@ -232,25 +232,67 @@ def test_positive_iou_adds_responsible_anchors_and_keeps_the_best():
     assert len(set(several.gx.tolist())) == 1 and torch.all(several.offset_xy == several.offset_xy[0])
 
 
-@pytest.mark.parametrize("mode", ["paper", "periodic"])
-def test_loss_gradient_vanishes_on_the_encoded_target(mode):
-    """Raw outputs that encode a label exactly are a stationary point of the box terms."""
-    label = _label(1, 50.0, 22.0, 33.0, cx=41.0, cy=27.0)
-    tg = build_targets(label, ANCHORS, (5, 5), mode)
-    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8)
-    b, gy, gx, a = int(tg.b), int(tg.gy), int(tg.gx), int(tg.a)
-    anchor = ANCHORS[a]
-    raw[b, gy, gx, a, 0:2] = torch.logit(tg.offset_xy[0])
-    raw[b, gy, gx, a, 2:4] = torch.log(tg.wh_cells[0] * 16 / anchor[:2])
-    raw[b, gy, gx, a, 4] = torch.tan(torch.deg2rad(tg.dangle_deg[0]))
-    raw.requires_grad_(True)
-    loss, terms = detection_loss(raw, label, ANCHORS, mode)
-    loss.backward()
-    assert torch.allclose(raw.grad[b, gy, gx, a, 0:5], torch.zeros(5), atol=1e-5)
-    assert terms["size"] < 1e-10 and terms["angle"] < 2e-5 + (1.0 if mode == "paper" else 0.0)
-    rboxes, _, _ = decode(raw.detach(), ANCHORS, cell_margin=0.0)
+def _encode(tg, k, margin):
+    """Raw outputs (8,) of responsible predictor ``k`` of targets ``tg`` that decode exactly to its label."""
+    raw = torch.zeros(8)
+    raw[0:2] = torch.logit((tg.offset_xy[k] + margin) / (1 + 2 * margin))
+    raw[2:4] = torch.log(tg.wh_cells[k] * 16 / ANCHORS[tg.a[k]][:2])
+    raw[4] = torch.tan(torch.deg2rad(tg.dangle_deg[k]))
+    return raw
+
+
+@pytest.mark.parametrize("mode,margin", [("paper", 0.0), ("periodic", 0.0), ("periodic", 0.5)])
+def test_loss_gradient_vanishes_on_the_encoded_target(mode, margin):
+    """Raw outputs that encode a label exactly are a stationary point of the box terms, and decode to it."""
     from synthgen.geometry import normalize_rbox
-    assert np.allclose(normalize_rbox(rboxes[b, gy, gx, a].double().numpy()), label[0, 2:].numpy(), atol=1e-3)
+
+    label = _label(1, 50.0, 22.0, 33.0, cx=41.0, cy=27.0)
+    tg = build_targets(label, ANCHORS, (5, 5), mode, cell_margin=margin)
+    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8)
+    for k in range(len(tg.a)):
+        raw[tg.b[k], tg.gy[k], tg.gx[k], tg.a[k]] = _encode(tg, k, margin)
+    raw.requires_grad_(True)
+    loss, terms = detection_loss(raw, label, ANCHORS, mode, cell_margin=margin)
+    loss.backward()
+    rboxes, _, _ = decode(raw.detach(), ANCHORS, cell_margin=margin)
+    for k in range(len(tg.a)):
+        at = (tg.b[k], tg.gy[k], tg.gx[k], tg.a[k])
+        assert torch.allclose(raw.grad[at][0:5], torch.zeros(5), atol=1e-5)
+        assert np.allclose(normalize_rbox(rboxes[at].double().numpy()), label[0, 2:].numpy(), atol=1e-3)
+    assert terms["size"] < 1e-10 and terms["angle"] < 2e-5 + (1.0 if mode == "paper" else 0.0)
+
+
+def test_a_cell_margin_makes_the_two_nearest_neighbour_cells_responsible_too():
+    # centre (41, 27): cell (2, 1) at stride 16, offset (0.5625, 0.6875): right and lower neighbours
+    label = _label(1, 60.0, 20.0, -45.0, cx=41.0, cy=27.0)  # exactly anchor 5: one anchor per cell
+    one = build_targets(label, ANCHORS, (5, 5), "periodic")
+    three = build_targets(label, ANCHORS, (5, 5), "periodic", cell_margin=0.5)
+    assert list(zip(one.gx.tolist(), one.gy.tolist())) == [(2, 1)]
+    assert sorted(zip(three.gx.tolist(), three.gy.tolist())) == [(2, 1), (2, 2), (3, 1)]
+    centres = (three.offset_xy + torch.stack([three.gx, three.gy], dim=1)) * 16
+    assert torch.allclose(centres, torch.tensor([[41.0, 27.0]]).expand(3, 2))
+    assert three.offset_xy.min() > -0.5 and three.offset_xy.max() < 1.5
+    # a centre in the grid's corner cell, near its outer borders: no neighbour outside the grid
+    corner = build_targets(_label(1, 60.0, 20.0, -45.0, cx=3.0, cy=3.0), ANCHORS, (5, 5), "periodic",
+                           cell_margin=0.5)
+    assert list(zip(corner.gx.tolist(), corner.gy.tolist())) == [(0, 0)]
+
+
+def test_iou_objectness_targets_the_iou_of_the_predicted_box():
+    for cls, shape_iou in ((1, 0.25), (0, 0.25)):  # half the width and height, same centre: IoU 1/4
+        label = _label(cls, 50.0, 22.0, 33.0, cx=41.0, cy=27.0)
+        tg = build_targets(label, ANCHORS, (5, 5), "periodic", cell_margin=0.5)
+        p = torch.stack([_encode(tg, k, 0.5) for k in range(len(tg.a))])
+        anc = ANCHORS[tg.a]
+        assert torch.allclose(predicted_iou(p, anc, tg, 0.5), torch.ones(len(p)), atol=1e-4)
+        p[:, 2:4] -= float(np.log(2.0))
+        assert torch.allclose(predicted_iou(p, anc, tg, 0.5), torch.full((len(p),), shape_iou), atol=2e-3)
+    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8)
+    tg = build_targets(label, ANCHORS, (5, 5), "periodic")
+    raw[tg.b[0], tg.gy[0], tg.gx[0], tg.a[0], 5] = 10.0  # confident, but its box is the bare anchor
+    binary = detection_loss(raw, label, ANCHORS, iou_objectness=False)[1]["obj"]
+    aware = detection_loss(raw, label, ANCHORS, iou_objectness=True)[1]["obj"]
+    assert binary < 1e-3 < aware  # the IoU target punishes confidence in a poor box
 
 
 def test_an_ignored_label_is_neither_positive_nor_negative():
@@ -350,26 +392,42 @@ def test_angle_error_respects_symmetry_and_skips_circles():
 
 # --- data ----------------------------------------------------------------------------------------
 
-def test_augmentation_moves_labels_with_the_image(tmp_path):
+@pytest.mark.parametrize("canvas", [(128, 128), (128, 96)])
+def test_augmentation_moves_labels_with_the_image(canvas):
     rng = np.random.default_rng(7)
     _, labels = toy_image(rng, 160, 120, n_max=3)
     table = np.array([[0 if s == "ellipse" else 1, *r] for s, r in labels], float)
     mask = np.zeros((120, 160, 3), np.uint8)
     for s, r in labels:
         draw_shape(mask, s, r, (255, 255, 255))
-    turns = set()
-    for seed in range(12):
-        canvas, moved, A = prepare(mask, table, 128, np.random.default_rng(seed), Augmentation())
-        turns.add(tuple(np.sign(np.round(A[:, :2].ravel(), 6))))
-        drawn = np.zeros((128, 128), np.uint8)
+    width, height = canvas
+    maps = set()
+    for seed in range(32):
+        image, moved, A = prepare(mask, table, 128, np.random.default_rng(seed), Augmentation(), canvas)
+        assert image.shape == (height, width, 3)
+        maps.add(tuple(np.sign(np.round(A[:, :2].ravel(), 6))))
+        drawn = np.zeros((height, width), np.uint8)
         for row in moved:
             draw_shape(drawn, "ellipse" if row[0] == 0 else "rectangle", row[1:], 1)
-        seen = canvas[..., 0] > 150  # white shapes survive HSV gains; grey padding (114) does not
+        seen = image[..., 0] > 150  # white shapes survive HSV gains; grey padding (114) does not
         iou = (seen & (drawn > 0)).sum() / (seen | (drawn > 0)).sum()
-        assert iou > 0.93, (seed, iou)
+        assert iou > 0.9, (seed, iou)  # a wrong map gives far less: rasterising small shapes alone costs ~7 %
         corners = rbox_to_polygon(moved[:, 1:]).reshape(-1, 2)
-        assert corners.min() >= -0.5 and corners.max() <= 127.5  # never pushed out of the canvas
-    assert len(turns) >= 4  # flips and quarter turns were exercised
+        assert corners.min() >= -0.5 and (corners.max(axis=0) <= [width - 0.5, height - 0.5]).all()  # never cut
+    turned = {m for m in maps if m[0] == 0}  # a quarter turn puts the linear map off its diagonal
+    assert len(maps - turned) == 4  # both flips, in all combinations
+    assert bool(turned) == (width == height)  # quarter turns on the square only
+
+
+def test_the_training_canvas_fits_one_image_shape_and_falls_back_to_the_square():
+    from detector.data import ImageRecord, training_canvas
+
+    def records(*shapes):
+        return [ImageRecord(Path("x.png"), w, h, np.zeros((0, 6)), 0) for w, h in shapes]
+
+    assert training_canvas(records((640, 480), (640, 480)), 256) == (256, 192)
+    assert training_canvas(records((480, 640)), 416) == (320, 416)  # 312 rounded up to a multiple of 32
+    assert training_canvas(records((640, 480), (480, 640)), 256) == (256, 256)
 
 
 def test_dataset_reads_coco_rotated_and_letterboxes(tmp_path):
