@@ -54,6 +54,7 @@ class ModelConfig:
     num_sizes: int = 3  # k of the k-means anchor sizes
     angles: tuple[float, ...] = (-90.0, -60.0, -30.0, 0.0, 30.0, 60.0)  # anchor orientations, degrees
     cell_margin: float = 0.0  # how far (in cells) a predicted centre may leave its cell: 0 (paper) or 0.5
+    fused_residual: bool = True  # the head's residual block on the fused map (paper) or at the neck width (mrf)
 
     @property
     def num_anchors(self) -> int:
@@ -96,7 +97,7 @@ class RotatedDetector(nn.Module):
         self.backbone = Darknet53(config.width, config.depth)
         self.ifpf = IFPF(self.backbone.out_channels, config.neck)
         self.inception = LocalInception(config.neck)
-        self.head = MRFHead(config.neck, config.num_anchors, config.num_classes)
+        self.head = MRFHead(config.neck, config.num_anchors, config.num_classes, config.fused_residual)
         self.register_buffer("anchors", anchors.float().clone())  # (A, 3): pw, ph px; angle deg
         self._init_confidence_bias()
         # channels-last is oneDNN's fast layout on the CPU (and the tensor cores' on a GPU); interleaved

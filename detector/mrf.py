@@ -8,6 +8,11 @@ block, a CBL block (1x1, back to the neck width), a 3x3 convolution with BN + Re
 convolution to the prediction tensor. That last 1x1 has a bias and no BN/activation: its outputs are
 the raw t-values and logits the head decodes (a ReLU there would forbid negative offsets).
 
+``fused_residual`` False swaps the first two: the 1x1 CBL brings the fused map to the neck width and the
+residual block works there. On the cpu preset the residual on the 6x-wide fused map holds 55 % of the
+network's weights and takes a quarter of a training step (256x192, batch 8, one thread: 0.55 s against
+0.41 s without it), while the paper preset can afford it.
+
 Prediction tensor: per cell and per rotated anchor ``(tx, ty, tw, th, ta, confidence, class scores)``.
 """
 
@@ -25,12 +30,12 @@ BOX_FIELDS = 6  # tx, ty, tw, th, ta, confidence
 class MRFHead(nn.Module):
     """``forward(FM1, I2, FM3) -> (B, H, W, A, 6 + num_classes)`` raw predictions at stride 16."""
 
-    def __init__(self, channels: int, num_anchors: int, num_classes: int):
+    def __init__(self, channels: int, num_anchors: int, num_classes: int, fused_residual: bool = True):
         super().__init__()
-        self.num_anchors, self.num_classes = num_anchors, num_classes
+        self.num_anchors, self.num_classes, self.fused_residual = num_anchors, num_classes, fused_residual
         self.reorg = Reorg(2)
         fused = 4 * channels + channels + channels
-        self.residual = Residual(fused)
+        self.residual = Residual(fused if fused_residual else channels)
         self.cbl = CBL(fused, channels, 1)
         self.conv3 = CBL(channels, channels, 3, act="relu")
         self.predict = nn.Conv2d(channels, num_anchors * (BOX_FIELDS + num_classes), 1)
@@ -38,6 +43,7 @@ class MRFHead(nn.Module):
     def forward(self, fm1: torch.Tensor, i2: torch.Tensor, fm3: torch.Tensor) -> torch.Tensor:
         up3 = nn.functional.interpolate(fm3, size=i2.shape[-2:], mode="nearest")
         x = torch.cat([self.reorg(fm1), i2, up3], dim=1)
-        x = self.predict(self.conv3(self.cbl(self.residual(x))))
+        x = self.cbl(self.residual(x)) if self.fused_residual else self.residual(self.cbl(x))
+        x = self.predict(self.conv3(x))
         b, _, h, w = x.shape
         return x.view(b, self.num_anchors, BOX_FIELDS + self.num_classes, h, w).permute(0, 3, 4, 1, 2)
