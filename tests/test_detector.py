@@ -22,7 +22,7 @@ from detector.detect import Detection, torch_threads
 from detector.ema import MAX_DECAY, WeightAverage
 from detector.evaluate import average_precision, compute_metrics
 from detector.loss import angle_term, build_targets, detection_loss, predicted_iou
-from detector.model import PRESETS, RotatedDetector, decode, preset_config
+from detector.model import PRESETS, ModelConfig, RotatedDetector, decode, preset_config
 from synthgen.errors import UserError
 from synthgen.geometry import rbox_to_polygon
 
@@ -112,6 +112,21 @@ def test_module_output_shapes(preset, size):
         assert model.inception(fms[1]).shape == fms[1].shape
         raw = model(x)
     assert raw.shape == (2, size // 16, size // 16, config.num_anchors, 6 + config.num_classes)
+
+
+def test_the_head_residual_at_the_neck_width_is_lighter_and_old_configs_keep_the_fused_one():
+    config = preset_config("cpu", 128)
+    fused = RotatedDetector(dataclasses.replace(config, fused_residual=True), torch.ones(config.num_anchors, 3))
+    narrow = RotatedDetector(dataclasses.replace(config, fused_residual=False), torch.ones(config.num_anchors, 3))
+    width = lambda m: m.head.residual.body[1][0].out_channels  # noqa: E731 - the residual's output conv
+    assert (width(fused), width(narrow)) == (6 * config.neck, config.neck)
+    assert sum(p.numel() for p in narrow.parameters()) < 0.6 * sum(p.numel() for p in fused.parameters())
+    x = torch.rand(1, 3, 128, 96)
+    with torch.no_grad():
+        assert narrow.eval()(x).shape == fused.eval()(x).shape == (1, 8, 6, config.num_anchors, 8)
+    stored = {k: v for k, v in config.to_json().items() if k not in ("fused_residual", "cell_margin")}
+    old = ModelConfig.from_json(stored)  # a checkpoint written before these fields existed
+    assert old.fused_residual and old.cell_margin == 0.0
 
 
 def test_torch_threads_holds_the_count_in_the_block_and_restores_it_after_an_error():

@@ -159,6 +159,10 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path, monkeypatch)
     assert [h["loss"] for h in a["history"]] == [h["loss"] for h in b["history"]]
     result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64)
     assert result.exit_code == 2 and "--resume" in result.output  # an existing run is not overwritten
+    flipped = "--no-rect" if a["args"]["rect"] else "--rect"
+    result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64, "--resume", flipped)
+    assert result.exit_code == 2 and "resume with the same flags" in result.output  # a changed recipe is refused
+    assert ("--rect" if a["args"]["rect"] else "--no-rect") in result.output
 
 
 def test_train_mixes_datasets_in_every_batch(tmp_path, monkeypatch):
