@@ -161,11 +161,12 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
 
 
 def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: float = 0.45, onnx: bool = True,
-         rect: bool = False):
+         rect: bool | None = None):
     """A ready detector: a checkpoint path, ``"classical"`` for the OpenCV baseline, or
     ``"ultralytics:PATH"`` for a YOLO-OBB peer (:mod:`detector.ultralytics_peer`). On the CPU a
     checkpoint's up-to-date ONNX export runs instead of torch, being faster (:mod:`detector.onnx_model`),
-    unless ``onnx`` is False. ``rect``: see :class:`Detector`; the baseline works on the image itself."""
+    unless ``onnx`` is False. ``rect``: see :class:`Detector`; by default the canvas the checkpoint was
+    trained on (``synthgen train --rect``); the baseline works on the image itself."""
     if str(weights) == "classical":
         from detector.classical import ClassicalDetector
 
@@ -182,6 +183,8 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
     anchors = torch.as_tensor(ckpt["anchors"])
+    if rect is None:
+        rect = bool(ckpt.get("args", {}).get("rect", False))
     if onnx and dev.type == "cpu":
         from detector.onnx_model import onnx_network
 

@@ -54,11 +54,11 @@ def rendered8(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def trained(rendered8, tmp_path_factory) -> Path:
-    """The cpu preset trained 60 steps (batch 8 = the whole set) at 160x160, without augmentation, one
-    anchor per label."""
+    """The cpu preset trained 60 steps (batch 8 = the whole set) at 160 px on the 160x128 canvas that fits
+    the 320x240 images, without augmentation, one anchor per label."""
     out = tmp_path_factory.mktemp("run")
     train(rendered8, preset="cpu", out=out, epochs=60, batch=8, img=160, lr=2e-2, burn_in=10, augment=False,
-          positive_iou=None)
+          positive_iou=None, rect=True)
     return out
 
 
@@ -78,7 +78,8 @@ def test_cpu_preset_overfits_eight_rendered_images(rendered8, trained, tmp_path)
 def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
     ckpt = load_checkpoint(trained / "last.pt")
     assert ckpt["class_names"] == ["ellipse", "rectangle"] and ckpt["config"]["img"] == 160
-    assert ckpt["anchors"].shape == (18, 3) and ckpt["epoch"] == 60
+    assert ckpt["anchors"].shape == (18, 3) and ckpt["epoch"] == 60 and ckpt["args"]["canvas"] == [160, 128]
+    assert load(trained / "last.pt", "cpu").rect and not load(trained / "last.pt", "cpu", rect=False).rect
     image = cv2.imread(str(next((rendered8 / "images" / "train").iterdir())))
     first, second = load(trained / "last.pt", "cpu").detect(image), load(trained / "best.pt", "cpu").detect(image)
     assert first and all(d.shape in ("ellipse", "rectangle") and d.rbox.shape == (5,) for d in first)
