@@ -38,7 +38,7 @@ from synthgen.options import SEED
               help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5).")
 @click.option("--iou-objectness/--no-iou-objectness", default=False, show_default=True,
               help="Train a responsible predictor's confidence towards its box's IoU with the label, not 1.")
-@click.option("--rect/--no-rect", default=False, show_default=True,
+@click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
 @click.option("--seed", type=SEED, default=0, show_default=True)

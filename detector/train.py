@@ -203,7 +203,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
-          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = False) -> dict:
+          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
