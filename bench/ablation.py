@@ -22,12 +22,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench" / "ablation"
-ROWS = {  # name: the flags that differ from the default recipe (of the commit that measured them)
-    "img416-sgd": ["--img", "416", "--no-ema"],
-    "img320-sgd": ["--img", "320", "--no-ema"],
-    "img320-sgd-ema": ["--img", "320"],
-    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3"],
-    "img256-sgd-ema": ["--img", "256"],
+SQUARE_FUSED = ["--no-rect", "--head-residual", "fused"]  # the rows measured before these two defaults
+ROWS = {  # name: the flags that differ from today's default recipe
+    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE_FUSED],
+    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE_FUSED],
+    "img320-sgd-ema": ["--img", "320", *SQUARE_FUSED],
+    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE_FUSED],
+    "img256-sgd-ema": ["--img", "256", *SQUARE_FUSED],
+    "neighbour-cells": ["--neighbour-cells", *SQUARE_FUSED],
+    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE_FUSED],
+    "iou-objectness": ["--iou-objectness", *SQUARE_FUSED],
+    "rect-neck-residual": [],
 }
 
 

@@ -35,9 +35,14 @@ from synthgen.options import SEED
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
                    "(above 1: only the paper's single best anchor).")
 @click.option("--neighbour-cells/--no-neighbour-cells", default=False, show_default=True,
-              help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5).")
+              help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5); "
+                   "lost in one 20-minute budget: held-out mAP@0.5 0.156 against 0.212 (bench/ABLATION.md).")
 @click.option("--iou-objectness/--no-iou-objectness", default=False, show_default=True,
-              help="Train a responsible predictor's confidence towards its box's IoU with the label, not 1.")
+              help="Train a responsible predictor's confidence towards its box's IoU with the label, not 1; lost in "
+                   "one 20-minute budget: held-out mAP@0.5 0.160 against 0.212 (bench/ABLATION.md).")
+@click.option("--head-residual", type=click.Choice(["fused", "neck"]), default=None,
+              help="The head's residual block on the fused map (the paper's) or at the neck width; default: the "
+                   "preset's (cpu: neck, which trained better in one budget: bench/ABLATION.md; paper: fused).")
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
@@ -46,7 +51,7 @@ from synthgen.options import SEED
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, average, angle_loss, positive_iou,
-          neighbour_cells, iou_objectness, rect, seed, workers, no_augment, resume):
+          neighbour_cells, iou_objectness, head_residual, rect, seed, workers, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
@@ -54,7 +59,8 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, 
                        budget=None if budget is None else parse_duration(budget), batch=batch, img=img, device=device,
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                        augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
-                       neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect)
+                       neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
+                       head_residual=head_residual)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -8,7 +8,7 @@ Presets share one topology and differ in width and depth:
   about half an hour on two CPU cores and to run at video rate there. A CPU budget is steps
   (``bench/ABLATION.md``): in the same 20-minute budget on one core the detector took 900 steps at 416,
   1,457 at 320 and 2,498 at 256 and scored held-out mAP@0.5 0.115, 0.160 and 0.212; the narrow head
-  residual on the rectangular canvas (``synthgen train --rect``) then took 3,600 steps and scored 0.31.
+  residual on the rectangular canvas (``synthgen train --rect``) then took 3,556 steps and scored 0.290.
   A 640x480 frame's smallest tops (20 px) are still 8 px at 256.
 
 Head decoding (per cell (cx, cy) and rotated anchor (pw, ph, angle_a)), in input pixels, with the

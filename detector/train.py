@@ -148,10 +148,11 @@ class Plan:
                 "step_s": float(np.mean(self.step_s[-PACE_STEPS:])) if self.step_s else None, "end_s": self.end_s}
 
 
+HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "rect")  # what a resumed run may not change
+                "rect", "head_residual")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
-                 "iou_objectness": False, "rect": False}  # what runs from before a flag existed did
+                 "iou_objectness": False, "rect": False, "head_residual": None}  # what runs from before a flag existed did
 
 
 def flag_words(flags: dict) -> str:
@@ -162,7 +163,7 @@ def flag_words(flags: dict) -> str:
         value = flags.get(key)
         if key in switch:
             words.append(f"--{'' if value else 'no-'}{switch[key]}")
-        else:
+        elif value is not None or key != "head_residual":  # no --head-residual: the preset's
             words.append(f"--{key.replace('_', '-')} {value}")
     return " ".join(words)
 
@@ -203,7 +204,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
-          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True) -> dict:
+          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
+          head_residual: str | None = None) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -216,7 +218,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``neighbour_cells``: a cell margin of 0.5, so that three cells answer for each label; ``iou_objectness``:
     the confidence target of a responsible predictor is its box's IoU with the label (:mod:`detector.loss`).
     ``rect``: train (and validate) on the rectangular canvas that fits the images (:func:`detector.data.
-    training_canvas`), not the square.
+    training_canvas`), not the square. ``head_residual``: ``fused`` (the paper's) or ``neck`` width for the
+    head's residual block (:mod:`detector.mrf`); by default the preset's.
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -231,6 +234,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     if positive_iou is not None and not positive_iou > 0:
         raise UserError(f"--positive-iou {positive_iou:g} must be positive: an IoU in (0, 1], or above 1 for the "
                         "paper's single best anchor only")
+    if head_residual not in (None, *HEAD_RESIDUALS):
+        raise UserError(f"--head-residual {head_residual!r}: choose one of {', '.join(HEAD_RESIDUALS)}")
     if workers is not None and workers < 0:
         raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
     sources = parse_data(data)
@@ -254,7 +259,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         raise UserError(f"--batch {batch} is smaller than the {world} training processes; give each at least one image")
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
-                   "rect": rect}
+                   "rect": rect, "head_residual": head_residual}
     last = out / "last.pt"
     if last.exists() and not resume:
         raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
@@ -271,6 +276,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     else:
         ckpt = None
         config = replace(preset_config(preset, img), cell_margin=0.5 if neighbour_cells else 0.0)
+        if head_residual is not None:
+            config = replace(config, fused_residual=head_residual == "fused")
         wh = canvas_label_sizes(records, config.img)
         try:
             anchors = torch.from_numpy(fit_anchors(wh, config.num_sizes, config.angles, np.random.default_rng([seed, 1])))
@@ -325,8 +332,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
-            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect, "canvas": list(canvas),
-            "processes": world}
+            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect,
+            "head_residual": head_residual, "canvas": list(canvas), "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
