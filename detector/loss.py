@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, cell_offset, decode
+from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, decode, decode_boxes
 from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_pairwise, rbox_iou_matrix, rbox_iou_pairwise
 
 ANGLE_LOSSES = ("paper", "periodic")
@@ -174,10 +174,7 @@ def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_mar
     anchors ``anc``) with its label: the ellipse IoU for ellipses, the rectangle IoU for rectangles."""
     with torch.no_grad():
         cells = torch.stack([targets.gx, targets.gy], dim=1).to(p)
-        centre = (cell_offset(p[:, 0:2].float(), cell_margin) + cells) * OUTPUT_STRIDE
-        size = anc[:, :2] * torch.exp(p[:, 2:4].float().clamp(max=4.0))
-        angle = anc[:, 2] + torch.rad2deg(torch.atan(p[:, 4].float()))
-        pred = torch.cat([centre, size, angle[:, None]], dim=1).double()
+        pred = decode_boxes(p[:, :5], cells, anc, cell_margin).double()
         label = torch.cat([(targets.offset_xy.to(p) + cells) * OUTPUT_STRIDE, targets.wh_cells.to(p) * OUTPUT_STRIDE,
                            (anc[:, 2] + targets.dangle_deg.to(p))[:, None]], dim=1).double()
         iou = torch.zeros(len(p), dtype=torch.float64, device=p.device)

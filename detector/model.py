@@ -123,6 +123,15 @@ def cell_offset(t: torch.Tensor, cell_margin: float) -> torch.Tensor:
     return (1 + 2 * cell_margin) * torch.sigmoid(t) - cell_margin
 
 
+def decode_boxes(t: torch.Tensor, cells: torch.Tensor, anchors: torch.Tensor, cell_margin: float) -> torch.Tensor:
+    """Raw box fields ``t (..., 5)`` of predictors in grid ``cells (..., 2)`` (x, y) with ``anchors (..., 3)``
+    -> rboxes ``(..., 5)`` in input px/deg (module docstring; all three broadcast)."""
+    centre = (cell_offset(t[..., 0:2], cell_margin) + cells) * OUTPUT_STRIDE
+    size = anchors[..., :2] * torch.exp(t[..., 2:4].clamp(max=MAX_LOG_SCALE))
+    angle = anchors[..., 2] + torch.rad2deg(torch.atan(t[..., 4]))
+    return torch.cat([centre, size, angle[..., None]], dim=-1)
+
+
 def decode(raw: torch.Tensor, anchors: torch.Tensor, *, cell_margin: float
            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Raw head output -> (rboxes (B,H,W,A,5) input px/deg, confidence (B,H,W,A), class probs (B,H,W,A,C)).
@@ -132,10 +141,6 @@ def decode(raw: torch.Tensor, anchors: torch.Tensor, *, cell_margin: float
     """
     b, h, w, a, _ = raw.shape
     ys, xs = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
-    cx = (cell_offset(raw[..., 0], cell_margin) + xs[None, :, :, None]) * OUTPUT_STRIDE
-    cy = (cell_offset(raw[..., 1], cell_margin) + ys[None, :, :, None]) * OUTPUT_STRIDE
-    bw = anchors[:, 0] * torch.exp(raw[..., 2].clamp(max=MAX_LOG_SCALE))
-    bh = anchors[:, 1] * torch.exp(raw[..., 3].clamp(max=MAX_LOG_SCALE))
-    angle = anchors[:, 2] + torch.rad2deg(torch.atan(raw[..., 4]))
-    rboxes = torch.stack([cx, cy, bw, bh, angle], dim=-1)
+    cells = torch.stack([xs, ys], dim=-1)[None, :, :, None, :].to(raw.dtype)
+    rboxes = decode_boxes(raw[..., :5], cells, anchors.to(raw.dtype), cell_margin)
     return rboxes, torch.sigmoid(raw[..., 5]), torch.sigmoid(raw[..., BOX_FIELDS:])
