@@ -22,17 +22,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench" / "ablation"
-SQUARE_FUSED = ["--no-rect", "--head-residual", "fused"]  # the rows measured before these two defaults
+SQUARE = ["--no-rect"]  # the rows measured before --rect became the default
 ROWS = {  # name: the flags that differ from today's default recipe
-    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE_FUSED],
-    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE_FUSED],
-    "img320-sgd-ema": ["--img", "320", *SQUARE_FUSED],
-    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE_FUSED],
-    "img256-sgd-ema": ["--img", "256", *SQUARE_FUSED],
-    "neighbour-cells": ["--neighbour-cells", *SQUARE_FUSED],
-    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE_FUSED],
-    "iou-objectness": ["--iou-objectness", *SQUARE_FUSED],
-    "rect-neck-residual": [],
+    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE],
+    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE],
+    "img320-sgd-ema": ["--img", "320", *SQUARE],
+    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE],
+    "img256-sgd-ema": ["--img", "256", *SQUARE],
+    "neighbour-cells": ["--neighbour-cells", *SQUARE],
+    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE],
+    "iou-objectness": ["--iou-objectness", *SQUARE],
+    "rect-neck-residual": ["--head-residual", "neck"],
+    "rect-fused-residual": [],
+    "square-neck-residual": ["--no-rect", "--head-residual", "neck"],
 }
 
 

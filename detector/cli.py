@@ -42,7 +42,8 @@ from synthgen.options import SEED
                    "one 20-minute budget: held-out mAP@0.5 0.160 against 0.212 (bench/ABLATION.md).")
 @click.option("--head-residual", type=click.Choice(["fused", "neck"]), default=None,
               help="The head's residual block on the fused map (the paper's) or at the neck width; default: the "
-                   "preset's (cpu: neck, which trained better in one budget: bench/ABLATION.md; paper: fused).")
+                   "preset's (both: fused). At the neck width a cpu step is a fifth cheaper but learns less: "
+                   "held-out mAP@0.5 0.419 against 0.437 in 40 minutes (bench/ABLATION.md).")
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")

@@ -3,13 +3,13 @@
 Presets share one topology and differ in width and depth:
 
 * ``paper``: full Darknet-53 (width 1, blocks 1-2-8-8-4), 256-channel neck, 416x416 input.
-* ``cpu``: width 1/8, blocks 1-1-2-2-1, 64-channel neck, 256 px, and the head's residual block at the
-  neck width (``fused_residual`` False, :mod:`detector.mrf`): the same modules, small enough to train in
+* ``cpu``: width 1/8, blocks 1-1-2-2-1, 64-channel neck, 256 px: the same modules, small enough to train in
   about half an hour on two CPU cores and to run at video rate there. A CPU budget is steps
   (``bench/ABLATION.md``): in the same 20-minute budget on one core the detector took 900 steps at 416,
-  1,457 at 320 and 2,498 at 256 and scored held-out mAP@0.5 0.115, 0.160 and 0.212; the narrow head
-  residual on the rectangular canvas (``synthgen train --rect``) then took 3,556 steps and scored 0.290.
-  A 640x480 frame's smallest tops (20 px) are still 8 px at 256.
+  1,457 at 320 and 2,498 at 256 and scored held-out mAP@0.5 0.115, 0.160 and 0.212.
+  A 640x480 frame's smallest tops (20 px) are still 8 px at 256. The head keeps the paper's residual on
+  the fused map: at the neck width (``fused_residual`` False, :mod:`detector.mrf`) a step is a fifth
+  cheaper but learns less, and at the 40-minute default budget it scored 0.419 against 0.437.
 
 Head decoding (per cell (cx, cy) and rotated anchor (pw, ph, angle_a)), in input pixels, with the
 config's cell margin m::
@@ -72,7 +72,7 @@ class ModelConfig:
 
 PRESETS = {
     "paper": ModelConfig(preset="paper", width=1.0, depth=DARKNET53_DEPTH, neck=256, img=416),
-    "cpu": ModelConfig(preset="cpu", width=0.125, depth=(1, 1, 2, 2, 1), neck=64, img=256, fused_residual=False),
+    "cpu": ModelConfig(preset="cpu", width=0.125, depth=(1, 1, 2, 2, 1), neck=64, img=256),
 }
 
 

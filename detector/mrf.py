@@ -10,8 +10,9 @@ the raw t-values and logits the head decodes (a ReLU there would forbid negative
 
 ``fused_residual`` False swaps the first two: the 1x1 CBL brings the fused map to the neck width and the
 residual block works there. On the cpu preset the residual on the 6x-wide fused map holds 55 % of the
-network's weights and takes a quarter of a training step (256x192, batch 8, one thread: 0.55 s against
-0.41 s without it), while the paper preset can afford it.
+network's weights and a fifth of a training step's time (256x192, batch 8, one thread), yet both presets
+keep it: in the same 40 minutes the narrow head took 24 % more steps and scored lower on held-out data
+(``bench/ABLATION.md``).
 
 Prediction tensor: per cell and per rotated anchor ``(tx, ty, tw, th, ta, confidence, class scores)``.
 """

@@ -174,13 +174,13 @@ def test_train_mixes_datasets_in_every_batch(tmp_path, monkeypatch):
     read, seen = data_module.read_image, []
     monkeypatch.setattr(data_module, "read_image", lambda path: seen.append(Path(path)) or read(path))
     result = _cli("train", "--data", synth, "--data", f"{real}:0.25", "--out", tmp_path / "run", "--img", 64,
-                  "--epochs", 1, "--batch", 4, "--no-augment", "--head-residual", "fused")
+                  "--epochs", 1, "--batch", 4, "--no-augment", "--head-residual", "neck")
     assert result.exit_code == 0, result.output
     batches = [seen[k:k + 4] for k in range(0, 11, 4)][:3]  # 11 training images: batches of 4, 4, 3 (then val)
     assert [sum(p.is_relative_to(real) for p in b) for b in batches] == [1, 1, 1]  # 0.25 of 4 (and of 3, rounded)
     ckpt = load_checkpoint(tmp_path / "run" / "last.pt")
     assert ckpt["args"]["data"] == [f"{synth}:0.75", f"{real}:0.25"]
-    assert ckpt["config"]["fused_residual"]  # --head-residual fused overrides the cpu preset's neck width
+    assert not ckpt["config"]["fused_residual"]  # --head-residual neck overrides the cpu preset's fused map
 
 
 @pytest.mark.parametrize("args,needle", [
