@@ -108,7 +108,7 @@ def run() -> list[Row]:
     xs = torch.rand(1, 3, square.size, square.size)
     with torch.inference_mode():
         wall_sq, cpu_sq = _ms(lambda: square.model(xs))
-    rows.append(Row(f"  network forward {square.size}x{square.size} (square letterbox, as trained)", wall_sq, "ms",
+    rows.append(Row(f"  network forward {square.size}x{square.size} (square letterbox)", wall_sq, "ms",
                     f"{cpu_sq:.1f} ms CPU"))
     rows.append(Row("  detect() on one frame: letterbox, forward, decode, NMS, map back", _ms(lambda: detector.detect(frame))[0],
                     "ms", "wall"))
