@@ -155,13 +155,12 @@ def test_live_reader_keeps_only_the_newest_frame(tmp_path):
     capture = cv2.VideoCapture(str(tmp_path / "clip.mp4"))
     ok, first = capture.read()
     reader = _Reader(capture, live=True, first=first, max_frames=None)
+    got = [reader.frames.get()[0]]  # the first frame, taken before the decoder can make it stale
     reader.start()
-    got = []
     while (item := reader.frames.get()) is not _END:  # a consumer slower than the decoder
         got.append(item[0])
         time.sleep(0.05)
-    # In order and ending on the newest; even frame 0 may go stale if the decoder wins the first race.
-    assert got == sorted(set(got)) and got[-1] == 29
+    assert got == sorted(set(got)) and got[0] == 0 and got[-1] == 29  # in order, ending on the newest
     assert reader.dropped == 30 - len(got) and reader.dropped > 0
 
 
