@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from detector.model import BOX_FIELDS, CLASS_NAMES, OUTPUT_STRIDE, decode, decode_boxes
+from detector.model import BOX_FIELDS, CLASS_NAMES, MAX_LOG_SCALE, OUTPUT_STRIDE, decode, decode_boxes
 from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_pairwise, rbox_iou_matrix, rbox_iou_pairwise
 
 ANGLE_LOSSES = ("paper", "periodic")
@@ -216,7 +216,7 @@ def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tenso
 
     centre = F.binary_cross_entropy_with_logits(p[:, 0:2], (tg.offset_xy + cell_margin) / (1 + 2 * cell_margin),
                                                 reduction="sum")
-    wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=4.0))
+    wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=MAX_LOG_SCALE))
     size = ((wh_pred.sqrt() - tg.wh_cells.sqrt()) ** 2).sum()
     angle = angle_term(torch.atan(p[:, 4]), tg, mode).sum()
     obj_logit = raw[..., 5]
