@@ -271,3 +271,20 @@ def test_convex_overlap_is_a_positive_polygon_iou_without_clipping():
             answers.append(g.convex_overlap(q, rect))
             assert answers[-1] == (g.polygon_iou(q, rect) > 0), (a, d, r)
     assert 0.3 < np.mean(answers) < 0.7
+
+
+def test_probiou_pairwise_is_the_matrix_diagonal_and_keeps_the_angle_symmetries():
+    a = torch.tensor([[10.0, 10, 20, 10, 30], [0, 0, 8, 8, 0], [5, 5, 30, 6, -80], [0, 0, 10, 10, 0]],
+                     dtype=torch.float64, requires_grad=True)
+    b = torch.tensor([[11.0, 10, 18, 10, 25], [0, 1, 8, 8, 45], [5, 5, 30, 6, 100], [40, 0, 10, 10, 0]],
+                     dtype=torch.float64)
+    pairwise = g.probiou_pairwise(a, b)
+    assert torch.allclose(pairwise, torch.diagonal(g.probiou_matrix(a, b)))
+    assert pairwise[2] > 0.999  # the same box turned by 180 deg
+    assert torch.allclose(g.probiou_pairwise(a[1:2], b[1:2].clone().index_fill_(1, torch.tensor([1]), 0.0)),
+                          torch.ones(1, dtype=torch.float64), atol=1e-3)  # a square turned by 45 deg: the same Gaussian
+    assert 0 < pairwise[0] < 1 and pairwise[3] < 1e-3  # overlapping, and far apart
+    (1 - pairwise[0]).backward()
+    assert a.grad[0, 0] < 0 and a.grad[0, 2] > 0  # further right and narrower is nearer b[0]
+    with pytest.raises(ValueError):
+        g.probiou_pairwise(a[:2], b[:3])

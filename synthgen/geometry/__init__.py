@@ -24,6 +24,7 @@ Conventions
 * IoU and NMS: IoU of rectangles is exact; of ellipses, exact up to rounding (see ``iou_torch``).
   NMS drops a box whose IoU with a kept, higher-scoring box is strictly above the threshold.
   (``fast_nms``, for Ultralytics' models, on ``probiou_matrix``: with any higher-scoring box.)
+  ProbIoU (``probiou_matrix``, ``probiou_pairwise``) compares the boxes' Gaussians, not their overlap.
 """
 
 from synthgen.geometry.affine import (
@@ -67,7 +68,7 @@ from synthgen.geometry.rbox import (
 # The torch half (vectorised IoU and NMS) loads on first use, so numpy-only callers such as the
 # render workers do not pay for importing torch.
 _TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "shape_iou_matrix",
-                "rotated_nms", "probiou_matrix", "fast_nms")
+                "rotated_nms", "probiou_matrix", "probiou_pairwise", "fast_nms")
 
 
 def __getattr__(name):

@@ -408,6 +408,18 @@ def _gaussian(boxes):
     return boxes[:, 0], boxes[:, 1], vw * cos**2 + vh * sin**2, vw * sin**2 + vh * cos**2, (vw - vh) * cos * sin
 
 
+def _probiou(g1, g2, eps):
+    """ProbIoU of Gaussians ``g1``, ``g2`` (as :func:`_gaussian` gives them; their entries broadcast)."""
+    (x1, y1, a1, b1, c1), (x2, y2, a2, b2, c2) = g1, g2
+    sa, sb, sc = a1 + a2, b1 + b2, c1 + c2
+    det = sa * sb - sc**2
+    dx, dy = x1 - x2, y1 - y2
+    mahalanobis = (sb * dx**2 + sa * dy**2 - 2 * sc * dx * dy) / (det + eps)
+    det1, det2 = (a1 * b1 - c1**2).clamp(min=0), (a2 * b2 - c2**2).clamp(min=0)
+    bhattacharyya = (mahalanobis / 4 + torch.log(det / (4 * torch.sqrt(det1 * det2) + eps) + eps) / 2).clamp(eps, 100)
+    return 1 - torch.sqrt(1 - torch.exp(-bhattacharyya) + eps)
+
+
 def probiou_matrix(a, b, eps=1e-7):
     """Probabilistic IoU ``(N, M)`` of rboxes: 1 - the Hellinger distance of their Gaussians (ProbIoU,
     Llerena et al. 2021), the overlap Ultralytics' OBB models are trained and post-processed with.
@@ -417,15 +429,17 @@ def probiou_matrix(a, b, eps=1e-7):
     falls smoothly with distance, and it exceeds the exact IoU of partly overlapping boxes.
     """
     a, b = _as_rboxes(a, "a"), _as_rboxes(b, "b")
-    x1, y1, a1, b1, c1 = (v[:, None] for v in _gaussian(a))
-    x2, y2, a2, b2, c2 = (v[None, :] for v in _gaussian(b))
-    sa, sb, sc = a1 + a2, b1 + b2, c1 + c2
-    det = sa * sb - sc**2
-    dx, dy = x1 - x2, y1 - y2
-    mahalanobis = (sb * dx**2 + sa * dy**2 - 2 * sc * dx * dy) / (det + eps)
-    det1, det2 = (a1 * b1 - c1**2).clamp(min=0), (a2 * b2 - c2**2).clamp(min=0)
-    bhattacharyya = (mahalanobis / 4 + torch.log(det / (4 * torch.sqrt(det1 * det2) + eps) + eps) / 2).clamp(eps, 100)
-    return 1 - torch.sqrt(1 - torch.exp(-bhattacharyya) + eps)
+    return _probiou([v[:, None] for v in _gaussian(a)], [v[None, :] for v in _gaussian(b)], eps)
+
+
+def probiou_pairwise(a, b, eps=1e-7):
+    """ProbIoU ``(N,)`` of ``a[i]`` with ``b[i]`` (:func:`probiou_matrix`'s diagonal, without the matrix);
+    differentiable, so the loss can train boxes towards it. A box's Gaussian does not change when it turns
+    by 180 deg, nor a square's by 90 or a circle's at all, so the angle's periods need no special case."""
+    a, b = _as_rboxes(a, "a"), _as_rboxes(b, "b")
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must hold the same number of rboxes, got {tuple(a.shape)} and {tuple(b.shape)}")
+    return _probiou(_gaussian(a), _gaussian(b), eps)
 
 
 def fast_nms(rboxes, scores, iou_threshold, block=512):
