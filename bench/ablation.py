@@ -23,18 +23,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench" / "ablation"
 SQUARE = ["--no-rect"]  # the rows measured before --rect became the default
+TERMS = ["--box-loss", "terms"]  # the rows measured before --box-loss probiou became the default
 ROWS = {  # name: the flags that differ from today's default recipe
-    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE],
-    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE],
-    "img320-sgd-ema": ["--img", "320", *SQUARE],
-    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE],
-    "img256-sgd-ema": ["--img", "256", *SQUARE],
-    "neighbour-cells": ["--neighbour-cells", *SQUARE],
-    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE],
-    "iou-objectness": ["--iou-objectness", *SQUARE],
-    "rect-neck-residual": ["--head-residual", "neck"],
-    "rect-fused-residual": [],
-    "square-neck-residual": ["--no-rect", "--head-residual", "neck"],
+    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE, *TERMS],
+    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE, *TERMS],
+    "img320-sgd-ema": ["--img", "320", *SQUARE, *TERMS],
+    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE, *TERMS],
+    "img256-sgd-ema": ["--img", "256", *SQUARE, *TERMS],
+    "neighbour-cells": ["--neighbour-cells", *SQUARE, *TERMS],
+    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE, *TERMS],
+    "iou-objectness": ["--iou-objectness", *SQUARE, *TERMS],
+    "rect-neck-residual": ["--head-residual", "neck", *TERMS],
+    "rect-fused-residual": [*TERMS],
+    "square-neck-residual": ["--no-rect", "--head-residual", "neck", *TERMS],
+    "cosine-schedule": ["--lr-schedule", "cosine", *TERMS],
+    "probiou-box-loss": [],
 }
 
 

@@ -25,7 +25,10 @@ from synthgen.options import SEED
 @click.option("--batch", type=int, default=8, show_default=True)
 @click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
-@click.option("--lr", type=float, default=1e-2, show_default=True, help="Rate for 2/3 of the iterations, then /10.")
+@click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in).")
+@click.option("--lr-schedule", type=click.Choice(["step", "cosine"]), default="step", show_default=True,
+              help="step: --lr for 2/3 of the iterations, then /10 (the paper's); cosine: down to --lr/100. Cosine "
+                   "lost: validation mAP@0.5 0.368 against 0.503 after 6,600 steps of 40 minutes (bench/ABLATION.md).")
 @click.option("--optimizer", type=click.Choice(["sgd", "adamw"]), default="sgd", show_default=True,
               help="adamw was measured with --lr 1e-3 (the default --lr is SGD's) and lost: bench/ABLATION.md.")
 @click.option("--ema/--no-ema", "average", default=True, show_default=True,
@@ -34,6 +37,11 @@ from synthgen.options import SEED
 @click.option("--positive-iou", type=float, default=0.5, show_default=True,
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
                    "(above 1: only the paper's single best anchor).")
+@click.option("--box-loss", type=click.Choice(["terms", "probiou"]), default="probiou", show_default=True,
+              help="probiou: 1 - ProbIoU of the decoded box and its label (the boxes' Gaussians), as YOLOv8-OBB "
+                   "trains; terms: the paper's centre, size and angle terms. In 40 minutes probiou won on the set "
+                   "it was chosen on and on a fresh one: held-out mAP@0.5 0.489 against 0.453, mAP@0.5:0.95 0.202 "
+                   "against 0.176 (bench/ABLATION.md).")
 @click.option("--neighbour-cells/--no-neighbour-cells", default=False, show_default=True,
               help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5); "
                    "lost in one 20-minute budget: held-out mAP@0.5 0.156 against 0.212 (bench/ABLATION.md).")
@@ -51,8 +59,8 @@ from synthgen.options import SEED
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
-def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, average, angle_loss, positive_iou,
-          neighbour_cells, iou_objectness, head_residual, rect, seed, workers, no_augment, resume):
+def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
+          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, rect, seed, workers, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
@@ -61,7 +69,7 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, optimizer, 
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                        augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                        neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
-                       head_residual=head_residual)
+                       head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -44,6 +44,13 @@ the angle term for circles. Which shapes are squares and circles is decided by
 :func:`synthgen.geometry.angle_period` (sides within 5 %), the same rule evaluation uses.
 Measured (cpu preset fitting 48 rendered close-ups, 150 steps, same seed): angle error 3.7 deg
 periodic vs 7.4 deg paper, mAP@0.5:0.95 0.60 vs 0.56.
+
+``box_loss="probiou"`` replaces the centre, size and angle terms with one: ``PROBIOU_WEIGHT * (1 - ProbIoU)``
+of each responsible predictor's decoded box and its label (:func:`synthgen.geometry.probiou_pairwise`,
+YOLOv8-OBB's box loss). It compares the two boxes' Gaussians, so it weighs centre, size and angle errors
+by how much they move the box, and it needs no periodic case: a box's Gaussian is the same turned by
+180 deg, a square's turned by 90 deg and a circle's at any angle. The weight (5) was set once so that the
+term starts at the order of the confidence terms; it was not tuned.
 """
 
 from __future__ import annotations
@@ -56,9 +63,12 @@ import torch
 from torch.nn import functional as F
 
 from detector.model import BOX_FIELDS, CLASS_NAMES, MAX_LOG_SCALE, OUTPUT_STRIDE, decode, decode_boxes
-from synthgen.geometry import angle_diff_deg, angle_period, ellipse_iou_pairwise, rbox_iou_matrix, rbox_iou_pairwise
+from synthgen.geometry import (angle_diff_deg, angle_period, ellipse_iou_pairwise, probiou_pairwise, rbox_iou_matrix,
+                               rbox_iou_pairwise)
 
 ANGLE_LOSSES = ("paper", "periodic")
+BOX_LOSSES = ("terms", "probiou")
+PROBIOU_WEIGHT = 5.0  # the box term's lambda under ``probiou`` (module docstring)
 
 
 @dataclass(frozen=True)
@@ -169,14 +179,22 @@ def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, 
     return mask
 
 
+def responsible_boxes(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_margin: float
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, 5) boxes the responsible predictors decode (raw ``p``, their anchors ``anc``; with gradient) and
+    (M, 5) their labels, in input px/deg."""
+    cells = torch.stack([targets.gx, targets.gy], dim=1).to(p)
+    pred = decode_boxes(p[:, :5], cells, anc, cell_margin)
+    label = torch.cat([(targets.offset_xy.to(p) + cells) * OUTPUT_STRIDE, targets.wh_cells.to(p) * OUTPUT_STRIDE,
+                       (anc[:, 2] + targets.dangle_deg.to(p))[:, None]], dim=1)
+    return pred, label
+
+
 def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_margin: float) -> torch.Tensor:
     """(M,) rotated IoU, without gradient, of the box each responsible predictor decodes (raw ``p``, its
     anchors ``anc``) with its label: the ellipse IoU for ellipses, the rectangle IoU for rectangles."""
     with torch.no_grad():
-        cells = torch.stack([targets.gx, targets.gy], dim=1).to(p)
-        pred = decode_boxes(p[:, :5], cells, anc, cell_margin).double()
-        label = torch.cat([(targets.offset_xy.to(p) + cells) * OUTPUT_STRIDE, targets.wh_cells.to(p) * OUTPUT_STRIDE,
-                           (anc[:, 2] + targets.dangle_deg.to(p))[:, None]], dim=1).double()
+        pred, label = (b.double() for b in responsible_boxes(p, anc, targets, cell_margin))
         iou = torch.zeros(len(p), dtype=torch.float64, device=p.device)
         ellipse = targets.cls == CLASS_NAMES.index("ellipse")
         if ellipse.any():
@@ -189,7 +207,7 @@ def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_mar
 def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tensor, mode: str = "periodic",
                    weights: LossWeights = LossWeights(), ignore_iou: float = 0.5,
                    positive_iou: float | None = None, cell_margin: float = 0.0,
-                   iou_objectness: bool = False) -> tuple[torch.Tensor, dict]:
+                   iou_objectness: bool = False, box_loss: str = "terms") -> tuple[torch.Tensor, dict]:
     """Total loss (scalar) and its terms, for raw head output (B, H, W, A, 6 + C) and labels (N, 7)
     ``[batch, cls, cx, cy, w, h, angle_deg]``, or (N, 8) with an ignore flag last (module docstring).
     ``cell_margin`` must be the model's (:class:`detector.model.ModelConfig`)."""
@@ -214,18 +232,22 @@ def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tenso
         at = [i.to(raw.device) for i in (ignored.b, ignored.gy, ignored.gx, ignored.a)]
         noobj[tuple(at)] = False
 
-    centre = F.binary_cross_entropy_with_logits(p[:, 0:2], (tg.offset_xy + cell_margin) / (1 + 2 * cell_margin),
-                                                reduction="sum")
-    wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=MAX_LOG_SCALE))
-    size = ((wh_pred.sqrt() - tg.wh_cells.sqrt()) ** 2).sum()
-    angle = angle_term(torch.atan(p[:, 4]), tg, mode).sum()
+    if box_loss == "probiou":
+        pred, label = responsible_boxes(p, anc, tg, cell_margin)
+        box = {"box": PROBIOU_WEIGHT * (1 - probiou_pairwise(pred, label)).sum()}
+    else:
+        centre = F.binary_cross_entropy_with_logits(p[:, 0:2], (tg.offset_xy + cell_margin) / (1 + 2 * cell_margin),
+                                                    reduction="sum")
+        wh_pred = anc[:, :2] / OUTPUT_STRIDE * torch.exp(p[:, 2:4].clamp(max=MAX_LOG_SCALE))
+        size = ((wh_pred.sqrt() - tg.wh_cells.sqrt()) ** 2).sum()
+        angle = angle_term(torch.atan(p[:, 4]), tg, mode).sum()
+        box = {"centre": weights.centre * centre, "size": weights.size * size, "angle": weights.angle * angle}
     obj_logit = raw[..., 5]
     obj = F.binary_cross_entropy_with_logits(obj_logit[positive], obj_target[positive], reduction="sum")
     noobj_loss = F.binary_cross_entropy_with_logits(obj_logit[noobj], obj_target[noobj], reduction="sum")
     cls = F.binary_cross_entropy_with_logits(p[:, BOX_FIELDS:], F.one_hot(tg.cls, raw.shape[-1] - BOX_FIELDS).to(p),
                                              reduction="sum")
-    terms = {"centre": weights.centre * centre, "size": weights.size * size, "angle": weights.angle * angle,
-             "obj": weights.obj * obj, "noobj": weights.noobj * noobj_loss, "cls": weights.cls * cls}
+    terms = {**box, "obj": weights.obj * obj, "noobj": weights.noobj * noobj_loss, "cls": weights.cls * cls}
     terms = {k: v / batch for k, v in terms.items()}
     total = sum(terms.values())
     return total, {k: float(v.detach()) for k, v in terms.items()}

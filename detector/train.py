@@ -1,15 +1,19 @@
 """Training: SGD with momentum on the paper's schedule, for a time budget or a number of epochs;
 a checkpoint every epoch, resumable, logged.
 
-Schedule (the paper's): learning rate ``lr`` for the first two thirds of all iterations, then ``lr / 10``.
-Two measured departures from the paper's settings are the defaults: ``lr`` 1e-2 (from scratch in a
+Schedule (``lr_schedule``): ``step``, the paper's, is learning rate ``lr`` for the first two thirds of all
+iterations, then ``lr / 10``; ``cosine`` falls from ``lr`` to ``lr / 100`` along half a cosine, as the
+YOLOv5 and YOLOv8 recipes do.
+Three measured departures from the paper's settings are the defaults: ``lr`` 1e-2 (from scratch in a
 half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training loss
-27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.5 (several responsible anchors per label,
-:mod:`detector.loss`). Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first iterations --
-from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough to blow up
+27.9 at 1e-3 vs 19.2 at 1e-2), ``positive_iou`` 0.5 (several responsible anchors per label,
+:mod:`detector.loss`) and ``box_loss`` ``probiou`` (40 minutes, a held-out set nothing else was chosen on:
+mAP@0.5 0.489 vs 0.453 with the paper's terms, mAP@0.5:0.95 0.202 vs 0.176). Darknet's burn-in ramps
+the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough to blow up
 the batch-norm statistics. Validation and the checkpoints keep the running average of the weights
 (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
-(``bench/ABLATION.md``): SGD beat AdamW, and the average did not lose to the latest weights.
+(``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the cosine, and the average did not lose to
+the latest weights.
 
 How long: ``budget`` seconds of wall-clock time (the default, :data:`DEFAULT_BUDGET_S`), or ``epochs``,
 which wins when given. A budget run times its first steps (:data:`PROBE_STEPS`), sets its number of
@@ -56,7 +60,7 @@ from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate
 from detector.detect import Detector, load_checkpoint, resolve_device
 from detector.ema import WeightAverage
 from detector.evaluate import compute_metrics, run_detector
-from detector.loss import ANGLE_LOSSES, detection_loss
+from detector.loss import ANGLE_LOSSES, BOX_LOSSES, detection_loss
 from detector.mixing import MixedBatches, parse_data
 from detector.model import CLASS_NAMES, ModelConfig, RotatedDetector, preset_config
 from detector.plots import line_chart
@@ -71,13 +75,21 @@ PACE_STEPS = 50  # ... and re-plans from the mean time of this many latest steps
 WARMUP_SHARE = 0.15  # a budget run's burn-in takes at most this share of its iterations
 
 OPTIMIZERS = ("sgd", "adamw")
-LOG_FIELDS = ("epoch", "iterations", "lr", "loss", "centre", "size", "angle", "obj", "noobj", "cls",
+LOG_FIELDS = ("epoch", "iterations", "lr", "loss", "centre", "size", "angle", "box", "obj", "noobj", "cls",
               "val_mAP@0.5", "val_mAP@0.5:0.95", "seconds")
 
 
-def learning_rate(iteration: int, total: int, lr: float, burn_in: int) -> float:
-    """The paper's step schedule (``lr`` for 2/3 of ``total``, then ``lr / 10``) after a quartic burn-in."""
-    base = lr if iteration < (2 * total) // 3 else lr / 10
+SCHEDULES = ("step", "cosine")
+COSINE_FINAL = 0.01  # the cosine schedule ends at this share of ``lr`` (YOLOv5's and YOLOv8's lrf)
+
+
+def learning_rate(iteration: int, total: int, lr: float, burn_in: int, schedule: str = "step") -> float:
+    """After a quartic burn-in: the paper's ``step`` schedule (``lr`` for 2/3 of ``total``, then ``lr / 10``),
+    or ``cosine`` from ``lr`` down to ``COSINE_FINAL * lr`` at ``total``."""
+    if schedule == "cosine":
+        base = lr * (COSINE_FINAL + (1 - COSINE_FINAL) * 0.5 * (1 + math.cos(math.pi * min(1.0, iteration / total))))
+    else:
+        base = lr if iteration < (2 * total) // 3 else lr / 10
     return base * min(1.0, ((iteration + 1) / burn_in) ** 4) if burn_in > 0 else base
 
 
@@ -100,8 +112,8 @@ class Plan:
     """
 
     def __init__(self, total: int | None, budget_s: float | None, spent_s: float, burn_in: int, started: float,
-                 step_s: float | None = None, end_s: float = 0.0):
-        self.total, self.budget_s, self.burn_in = total, budget_s, burn_in
+                 step_s: float | None = None, end_s: float = 0.0, schedule: str = "step"):
+        self.total, self.budget_s, self.burn_in, self.schedule = total, budget_s, burn_in, schedule
         self.deadline = math.inf if budget_s is None else started + budget_s - spent_s
         self.step_s = [] if step_s is None else [step_s]  # wall time of each timed step (a resumed run: the mean)
         self.end_s = end_s  # wall time of the last epoch's end: validation, checkpoints, log
@@ -109,9 +121,9 @@ class Plan:
     def rate(self, iteration: int, lr: float) -> float:
         """The learning rate of ``iteration``; a budget run's burn-in is at most WARMUP_SHARE of its steps."""
         if self.total is None:
-            return learning_rate(iteration, sys.maxsize, lr, self.burn_in)
+            return learning_rate(iteration, sys.maxsize, lr, self.burn_in, self.schedule)
         burn_in = self.burn_in if self.budget_s is None else min(self.burn_in, int(WARMUP_SHARE * self.total))
-        return learning_rate(iteration, self.total, lr, burn_in)
+        return learning_rate(iteration, self.total, lr, burn_in, self.schedule)
 
     def timed(self, seconds: float, done: int, steps_per_epoch: int) -> None:
         """Record a step's wall time; a budget run (re-)plans its length once it has timed enough."""
@@ -150,9 +162,10 @@ class Plan:
 
 HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "rect", "head_residual")  # what a resumed run may not change
+                "rect", "head_residual", "lr_schedule", "box_loss")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
-                 "iou_objectness": False, "rect": False, "head_residual": None}  # what runs from before a flag existed did
+                 "iou_objectness": False, "rect": False, "head_residual": None,
+                 "lr_schedule": "step", "box_loss": "terms"}  # what runs from before a flag existed did
 
 
 def flag_words(flags: dict) -> str:
@@ -205,7 +218,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
-          head_residual: str | None = None) -> dict:
+          head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou") -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -219,7 +232,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     the confidence target of a responsible predictor is its box's IoU with the label (:mod:`detector.loss`).
     ``rect``: train (and validate) on the rectangular canvas that fits the images (:func:`detector.data.
     training_canvas`), not the square. ``head_residual``: ``fused`` (the paper's) or ``neck`` width for the
-    head's residual block (:mod:`detector.mrf`); by default the preset's.
+    head's residual block (:mod:`detector.mrf`); by default the preset's. ``lr_schedule``: ``step`` or
+    ``cosine`` (module docstring). ``box_loss``: ``terms`` or ``probiou`` (:mod:`detector.loss`).
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -236,6 +250,10 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
                         "paper's single best anchor only")
     if head_residual not in (None, *HEAD_RESIDUALS):
         raise UserError(f"--head-residual {head_residual!r}: choose one of {', '.join(HEAD_RESIDUALS)}")
+    if box_loss not in BOX_LOSSES:
+        raise UserError(f"--box-loss {box_loss!r}: choose one of {', '.join(BOX_LOSSES)}")
+    if lr_schedule not in SCHEDULES:
+        raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
     if workers is not None and workers < 0:
         raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
     sources = parse_data(data)
@@ -259,7 +277,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         raise UserError(f"--batch {batch} is smaller than the {world} training processes; give each at least one image")
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
-                   "rect": rect, "head_residual": head_residual}
+                   "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
+                   "box_loss": box_loss}
     last = out / "last.pt"
     if last.exists() and not resume:
         raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
@@ -327,13 +346,14 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     steps_per_epoch = len(ddp.ShardedBatches(list(MixedBatches(sizes, fractions, batch, np.random.default_rng(0))),
                                              rank, world))
     plan = Plan(epochs * steps_per_epoch if epochs else schedule["total"], schedule["budget_s"], spent_s, burn_in,
-                started, schedule.get("step_s"), schedule.get("end_s", 0.0))
+                started, schedule.get("step_s"), schedule.get("end_s", 0.0), lr_schedule)
     args = {"data": [s.spec() for s in sources], "preset": preset, "epochs": epochs, "budget_s": plan.budget_s,
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
             "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect,
-            "head_residual": head_residual, "canvas": list(canvas), "processes": world}
+            "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "canvas": list(canvas),
+            "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
@@ -358,7 +378,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
                 raw = trained(x)
             loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou,
-                                          cell_margin=config.cell_margin, iou_objectness=iou_objectness)
+                                          cell_margin=config.cell_margin, iou_objectness=iou_objectness,
+                                          box_loss=box_loss)
             step_rule.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(step_rule)

@@ -277,6 +277,30 @@ def test_loss_gradient_vanishes_on_the_encoded_target(mode, margin):
     assert terms["size"] < 1e-10 and terms["angle"] < 2e-5 + (1.0 if mode == "paper" else 0.0)
 
 
+def test_the_probiou_box_loss_pulls_predicted_boxes_onto_their_label_and_replaces_the_three_terms():
+    from synthgen.geometry import rbox_iou_pairwise
+
+    label = _label(1, 50.0, 22.0, 33.0, cx=41.0, cy=27.0)
+    tg = build_targets(label, ANCHORS, (5, 5), "periodic", positive_iou=0.3)
+    at = (tg.b, tg.gy, tg.gx, tg.a)
+    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8, requires_grad=True)  # each anchor at its cell's centre
+    step = torch.optim.Adam([raw], lr=0.05)
+
+    def fit_iou():
+        rboxes, _, _ = decode(raw.detach(), ANCHORS, cell_margin=0.0)
+        return rbox_iou_pairwise(rboxes[at].double(), label[:, 2:].double().expand(len(tg.a), 5))
+
+    before = fit_iou()
+    for _ in range(300):
+        loss, terms = detection_loss(raw, label, ANCHORS, positive_iou=0.3, box_loss="probiou")
+        step.zero_grad()
+        loss.backward()
+        step.step()
+    assert set(terms) == {"box", "obj", "noobj", "cls"}
+    after = fit_iou()
+    assert len(tg.a) > 1 and float(before.max()) < 0.7 and float(after.min()) > 0.95, (before, after)
+
+
 def test_a_cell_margin_makes_the_two_nearest_neighbour_cells_responsible_too():
     # centre (41, 27): cell (2, 1) at stride 16, offset (0.5625, 0.6875): right and lower neighbours
     label = _label(1, 60.0, 20.0, -45.0, cx=41.0, cy=27.0)  # exactly anchor 5: one anchor per cell
@@ -510,6 +534,19 @@ def test_learning_rate_follows_the_papers_two_step_schedule_after_burn_in():
     assert learning_rate(199, total, lr, burn_in=10) == lr
     assert learning_rate(200, total, lr, burn_in=10) == pytest.approx(lr / 10)
     assert learning_rate(299, total, lr, burn_in=0) == pytest.approx(lr / 10)
+
+
+def test_the_cosine_schedule_falls_smoothly_from_the_rate_to_a_hundredth():
+    from detector.train import COSINE_FINAL, learning_rate
+
+    total, lr = 300, 1e-2
+    rates = [learning_rate(i, total, lr, burn_in=10, schedule="cosine") for i in range(total + 1)]
+    assert rates[0] == pytest.approx(lr * (1 / 10) ** 4, rel=1e-3)  # the same burn-in
+    assert rates[9] == pytest.approx(lr, rel=1e-2)  # burn-in done, the cosine barely begun
+    assert rates[150] == pytest.approx(lr * (1 + COSINE_FINAL) / 2)  # half way: the mean of both ends
+    assert rates[total] == pytest.approx(lr * COSINE_FINAL) and COSINE_FINAL == 0.01
+    assert all(a >= b for a, b in zip(rates[9:], rates[10:]))  # never rises after the burn-in
+    assert max(abs(a - b) for a, b in zip(rates[10:], rates[11:])) < lr / 50  # no step
 
 
 # --- mixing datasets -----------------------------------------------------------------------------

@@ -163,6 +163,10 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path, monkeypatch)
     flipped = "--no-rect" if a["args"]["rect"] else "--rect"
     result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64, "--resume", flipped)
     assert result.exit_code == 2 and "resume with the same flags" in result.output  # a changed recipe is refused
+    other = "step" if a["args"]["lr_schedule"] == "cosine" else "cosine"
+    result = _cli("train", "--data", data, "--out", tmp_path / "straight", "--img", 64, "--resume",
+                  "--lr-schedule", other)
+    assert result.exit_code == 2 and f"--lr-schedule {a['args']['lr_schedule']}" in result.output
     assert ("--rect" if a["args"]["rect"] else "--no-rect") in result.output
 
 
