@@ -10,10 +10,10 @@ half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 
 :mod:`detector.loss`) and ``box_loss`` ``probiou`` (40 minutes, a held-out set nothing else was chosen on:
 mAP@0.5 0.489 vs 0.453 with the paper's terms, mAP@0.5:0.95 0.202 vs 0.176). Darknet's burn-in ramps
 the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per image,
-the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the weights
-(:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
-(``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the cosine, and the average did not lose to
-the latest weights.
+the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the
+checkpoints keep the running average of the weights (:mod:`detector.ema`; ``average``). Measured against
+the alternatives in one CPU budget (``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the
+cosine, and the average did not lose to the latest weights.
 
 How long: ``budget`` seconds of wall-clock time (the default, :data:`DEFAULT_BUDGET_S`), or ``epochs``,
 which wins when given. A budget run times its first steps (:data:`PROBE_STEPS`), sets its number of
