@@ -33,7 +33,9 @@ from synthgen.options import SEED
               help="adamw was measured with --lr 1e-3 (the default --lr is SGD's) and lost: bench/ABLATION.md.")
 @click.option("--ema/--no-ema", "average", default=True, show_default=True,
               help="Validate and keep the running average of the weights rather than the latest ones.")
-@click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True)
+@click.option("--angle-loss", type=click.Choice(["paper", "periodic"]), default="periodic", show_default=True,
+              help="The angle term of --box-loss terms; ProbIoU has no separate angle term "
+                   "(paper needs --box-loss terms).")
 @click.option("--positive-iou", type=float, default=0.5, show_default=True,
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
                    "(above 1: only the paper's single best anchor).")

@@ -49,7 +49,8 @@ periodic vs 7.4 deg paper, mAP@0.5:0.95 0.60 vs 0.56.
 of each responsible predictor's decoded box and its label (:func:`synthgen.geometry.probiou_pairwise`,
 YOLOv8-OBB's box loss). It compares the two boxes' Gaussians, so it weighs centre, size and angle errors
 by how much they move the box, and it needs no periodic case: a box's Gaussian is the same turned by
-180 deg, a square's turned by 90 deg and a circle's at any angle. The weight (5) was set once so that the
+180 deg, a square's turned by 90 deg and a circle's at any angle (``mode`` then only picks which of a
+label's parameterisations the targets hold, which ProbIoU does not see). The weight (5) was set once so that the
 term starts at the order of the confidence terms; it was not tuned.
 """
 

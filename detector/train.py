@@ -252,6 +252,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         raise UserError(f"--head-residual {head_residual!r}: choose one of {', '.join(HEAD_RESIDUALS)}")
     if box_loss not in BOX_LOSSES:
         raise UserError(f"--box-loss {box_loss!r}: choose one of {', '.join(BOX_LOSSES)}")
+    if angle_loss == "paper" and box_loss == "probiou":
+        raise UserError("--angle-loss paper is a term of --box-loss terms, and ProbIoU has none: add --box-loss terms")
     if lr_schedule not in SCHEDULES:
         raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
     if workers is not None and workers < 0:

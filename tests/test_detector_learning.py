@@ -190,6 +190,7 @@ def test_train_mixes_datasets_in_every_batch(tmp_path, monkeypatch):
 @pytest.mark.parametrize("args,needle", [
     (["train", "--data", "{tmp}/nothing", "--out", "{tmp}/run"], "no such dataset folder"),
     (["train", "--data", "{toy}", "--out", "{tmp}/run", "--img", "100"], "multiple of 32"),
+    (["train", "--data", "{toy}", "--out", "{tmp}/run", "--angle-loss", "paper"], "add --box-loss terms"),
     (["eval", "--weights", "{tmp}/missing.pt", "--data", "{toy}", "--split", "train"], "missing.pt"),
     (["eval", "--weights", "{toy}/annotations/instances_train.json", "--data", "{toy}", "--split", "train"],
      "not a detector checkpoint"),
