@@ -57,12 +57,16 @@ from synthgen.options import SEED
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
+@click.option("--mosaic", type=float, default=0.0, show_default=True,
+              help="The chance that a training item is a mosaic of four images, one per quadrant about a random "
+                   "point (YOLOv4's; labels the quadrants cut are ignored).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
-          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, rect, seed, workers, no_augment, resume):
+          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, rect, mosaic, seed, workers, no_augment,
+          resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
@@ -71,7 +75,8 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
                        resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                        augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                        neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
-                       head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss)
+                       head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
+                       mosaic=mosaic)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

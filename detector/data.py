@@ -5,6 +5,7 @@ with ``cv2.warpAffine`` and to its labels with :func:`synthgen.geometry.transfor
 never disagree: the letterbox (scale the longer side to ``size``, centre, pad grey), then for training
 a random scale with a translation that keeps every label inside the canvas (labels are never cut),
 left-right and up-down flips and, on a square canvas, quarter turns. HSV jitter changes colours only.
+With ``mosaic`` (:func:`mosaic`) an item is four such images, each filling one quadrant about a random point.
 
 The canvas is the ``size`` square, or the rectangle :func:`training_canvas` chooses when every image of a
 training set has one shape: a 640x480 set letterboxed to 256 fills 256x192 of the 256x256 square, and
@@ -121,6 +122,9 @@ class Augmentation:
     hue: float = 0.015  # fraction of the hue circle
     saturation: float = 0.5  # multiplicative: 1 +- this
     value: float = 0.3
+    mosaic: float = 0.0  # the chance that an item is a mosaic of four images (:func:`mosaic`)
+    #: where the quadrants meet, as fractions of the canvas: no quadrant is thinner than a fifth of it
+    mosaic_junction: tuple[float, float] = (0.2, 0.8)
 
 
 def canvas_size(canvas: int | tuple[int, int]) -> tuple[int, int]:
@@ -208,6 +212,39 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     return canvas, out, A[:2]
 
 
+def mosaic(tiles: list[tuple[np.ndarray, np.ndarray]], rng: np.random.Generator, aug: Augmentation
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """YOLOv4's mosaic of four prepared canvases ``(image, labels (N, 7) with ignore last)``: a junction
+    point is drawn on the canvas, and tile k fills the quadrant k (top-left, top-right, bottom-left,
+    bottom-right) that meets it with a window of its own drawn at random.
+
+    Each object stays at its scale; only the quadrants' edges cut. A label wholly inside its quadrant is
+    kept, a label outside it is dropped, and a label the edge cuts is flagged ignore: the visible part of
+    a cut top is neither an ellipse nor a rectangle, so it is neither a target nor a background.
+    """
+    height, width = tiles[0][0].shape[:2]
+    xj = int(round(rng.uniform(*aug.mosaic_junction) * width))
+    yj = int(round(rng.uniform(*aug.mosaic_junction) * height))
+    out, kept = np.empty_like(tiles[0][0]), []
+    for k, (image, labels) in enumerate(tiles):
+        right, bottom = k % 2, k // 2
+        x0, x1 = (xj, width) if right else (0, xj)
+        y0, y1 = (yj, height) if bottom else (0, yj)
+        ox, oy = int(rng.integers(x1 - width, x0 + 1)), int(rng.integers(y1 - height, y0 + 1))  # tile px + o = canvas px
+        out[y0:y1, x0:x1] = image[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+        if not len(labels):
+            continue
+        labels = labels.copy()
+        labels[:, 1:3] += (ox, oy)
+        corners = rbox_to_polygon(labels[:, 1:6])
+        lo, hi = corners.min(axis=1), corners.max(axis=1)
+        inside = np.all((lo >= (x0 - 0.5, y0 - 0.5)) & (hi <= (x1 - 0.5, y1 - 0.5)), axis=1)
+        touching = np.all((hi >= (x0 - 0.5, y0 - 0.5)) & (lo <= (x1 - 0.5, y1 - 0.5)), axis=1)
+        labels[~inside, 6] = 1.0
+        kept.append(labels[touching])
+    return out, np.concatenate(kept) if kept else np.zeros((0, 7))
+
+
 class RboxDataset(torch.utils.data.Dataset):
     """Letterboxed (and optionally augmented) images as uint8 (3, H, W) BGR tensors on ``canvas`` (W, H;
     default the ``size`` square) with (N, 7) labels ``[class, cx, cy, w, h, angle_deg, ignore]`` in canvas px.
@@ -228,12 +265,20 @@ class RboxDataset(torch.utils.data.Dataset):
         return len(self.records)
 
     def __getitem__(self, i: int):
-        rec = self.records[i]
         rng = np.random.default_rng([self.seed, self.epoch, i]) if self.augment is not None else None
+        if rng is not None and self.augment.mosaic > 0 and rng.random() < self.augment.mosaic:
+            others = rng.integers(len(self.records), size=3)
+            canvas, labels = mosaic([self.prepared(j, rng) for j in (i, *others)], rng, self.augment)
+        else:
+            canvas, labels = self.prepared(i, rng)
+        return torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1))), torch.from_numpy(labels).float()
+
+    def prepared(self, i: int, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+        """Record ``i`` letterboxed (and augmented with ``rng``), with its (N, 7) labels, ignore flag last."""
+        rec = self.records[i]
         canvas, labels, _ = prepare(read_image(rec.path), rec.labels, self.size, rng, self.augment or Augmentation(),
                                     self.canvas)
-        labels = np.hstack([labels, rec.targets[:, 6:]])
-        return torch.from_numpy(np.ascontiguousarray(canvas.transpose(2, 0, 1))), torch.from_numpy(labels).float()
+        return canvas, np.hstack([labels, rec.targets[:, 6:]])
 
 
 def collate(batch):

@@ -162,10 +162,10 @@ class Plan:
 
 HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "rect", "head_residual", "lr_schedule", "box_loss")  # what a resumed run may not change
+                "rect", "head_residual", "lr_schedule", "box_loss", "mosaic")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
                  "iou_objectness": False, "rect": False, "head_residual": None,
-                 "lr_schedule": "step", "box_loss": "terms"}  # what runs from before a flag existed did
+                 "lr_schedule": "step", "box_loss": "terms", "mosaic": 0.0}  # what runs from before a flag existed did
 
 
 def flag_words(flags: dict) -> str:
@@ -218,7 +218,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
-          head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou") -> dict:
+          head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
+          mosaic: float = 0.0) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -234,6 +235,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     training_canvas`), not the square. ``head_residual``: ``fused`` (the paper's) or ``neck`` width for the
     head's residual block (:mod:`detector.mrf`); by default the preset's. ``lr_schedule``: ``step`` or
     ``cosine`` (module docstring). ``box_loss``: ``terms`` or ``probiou`` (:mod:`detector.loss`).
+    ``mosaic``: the chance that a training item is a mosaic of four images (:func:`detector.data.mosaic`).
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -256,6 +258,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         raise UserError("--angle-loss paper is a term of --box-loss terms, and ProbIoU has none: add --box-loss terms")
     if lr_schedule not in SCHEDULES:
         raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
+    if not 0 <= mosaic <= 1:
+        raise UserError(f"--mosaic {mosaic:g} must be a chance between 0 and 1, e.g. 0.5")
     if workers is not None and workers < 0:
         raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
     sources = parse_data(data)
@@ -280,7 +284,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
                    "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
-                   "box_loss": box_loss}
+                   "box_loss": box_loss, "mosaic": mosaic}
     last = out / "last.pt"
     if last.exists() and not resume:
         raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
@@ -343,7 +347,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     trained = ddp.wrap(model, dev)
 
     canvas = training_canvas(records, config.img) if rect else (config.img, config.img)
-    dataset = RboxDataset(records, config.img, Augmentation() if augment else None, seed, canvas)
+    dataset = RboxDataset(records, config.img, Augmentation(mosaic=mosaic) if augment else None, seed, canvas)
     fractions = [s.fraction for s in sources]
     steps_per_epoch = len(ddp.ShardedBatches(list(MixedBatches(sizes, fractions, batch, np.random.default_rng(0))),
                                              rank, world))
@@ -354,8 +358,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
             "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect,
-            "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "canvas": list(canvas),
-            "processes": world}
+            "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "mosaic": mosaic,
+            "canvas": list(canvas), "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):

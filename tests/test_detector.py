@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from detector.anchors import fit_anchors, kmeans_sizes, wh_iou
-from detector.data import Augmentation, RboxDataset, collate, load_split, prepare
+from detector.data import Augmentation, RboxDataset, collate, load_split, mosaic, prepare
 from detector.detect import Detection, torch_threads
 from detector.ema import MAX_DECAY, WeightAverage
 from detector.evaluate import average_precision, compute_metrics
@@ -456,6 +456,43 @@ def test_augmentation_moves_labels_with_the_image(canvas):
     turned = {m for m in maps if m[0] == 0}  # a quarter turn puts the linear map off its diagonal
     assert len(maps - turned) == 4  # both flips, in all combinations
     assert bool(turned) == (width == height)  # quarter turns on the square only
+
+
+def test_a_mosaic_tiles_four_images_about_one_point_keeps_whole_labels_and_ignores_cut_ones():
+    width, height = 96, 64
+    ys, xs = np.mgrid[:height, :width]
+    tiles = []
+    for k in range(4):  # each pixel says which tile and which of its pixels it is
+        rng = np.random.default_rng(k)
+        boxes = [[0, *rng.uniform([0, 0], [width, height]), *rng.uniform(6, 20, 2), rng.uniform(-90, 90), 0.0]
+                 for _ in range(12)]
+        tiles.append((np.dstack([np.full_like(xs, 40 * (k + 1)), xs, ys]).astype(np.uint8), np.array(boxes)))
+    for seed in range(8):
+        image, labels = mosaic(tiles, np.random.default_rng(seed), Augmentation())
+        owner = image[..., 0].astype(int) // 40 - 1
+        assert set(np.unique(owner)) == {0, 1, 2, 3}
+        xj, yj = int(np.argmax(owner[0] == 1)), int(np.argmax(owner[:, 0] == 2))  # the junction
+        assert (owner[:yj, :xj] == 0).all() and (owner[yj:, xj:] == 3).all()
+        found = 0
+        for k, (_, boxes) in enumerate(tiles):
+            x0, x1 = (xj, width) if k % 2 else (0, xj)
+            y0, y1 = (yj, height) if k // 2 else (0, yj)
+            offset = np.array([x0, y0]) - image[y0, x0, 1:]  # canvas px - tile px, read off the pixels
+            assert (image[y0:y1, x0:x1, 1:].astype(int) + offset == np.dstack([xs, ys])[y0:y1, x0:x1]).all()
+            shifted = boxes.copy()
+            shifted[:, 1:3] += offset
+            corners = rbox_to_polygon(shifted[:, 1:6])
+            lo, hi = corners.min(axis=1), corners.max(axis=1)
+            whole = ((lo >= (x0 - 0.5, y0 - 0.5)) & (hi <= (x1 - 0.5, y1 - 0.5))).all(axis=1)
+            touching = ((hi >= (x0 - 0.5, y0 - 0.5)) & (lo <= (x1 - 0.5, y1 - 0.5))).all(axis=1)
+            for box, is_whole, touches in zip(shifted, whole, touching):
+                match = np.all(np.isclose(labels[:, 1:6], box[1:6]), axis=1)
+                assert match.sum() == int(touches)
+                if touches:
+                    found += 1
+                    assert labels[match][0, 6] == (0.0 if is_whole else 1.0)
+        assert found == len(labels)
+        assert (labels[:, 6] == 0).sum() > 0 and (labels[:, 6] == 1).sum() > 0
 
 
 def test_the_training_canvas_fits_one_image_shape_and_falls_back_to_the_square():
