@@ -38,6 +38,7 @@ ROWS = {  # name: the flags that differ from today's default recipe
     "square-neck-residual": ["--no-rect", "--head-residual", "neck", *TERMS],
     "cosine-schedule": ["--lr-schedule", "cosine", *TERMS],
     "probiou-box-loss": [],
+    "mosaic": ["--mosaic", "0.5"],
 }
 
 

@@ -59,7 +59,8 @@ from synthgen.options import SEED
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
 @click.option("--mosaic", type=float, default=0.0, show_default=True,
               help="The chance that a training item is a mosaic of four images, one per quadrant about a random "
-                   "point (YOLOv4's; labels the quadrants cut are ignored).")
+                   "point (YOLOv4's; labels the quadrants cut are ignored). 0.5 lost in 40 minutes: held-out mAP@0.5 "
+                   "0.361 against 0.418-0.451 for three seeds of the default (bench/ABLATION.md).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
