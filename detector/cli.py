@@ -41,9 +41,9 @@ from synthgen.options import SEED
                    "(above 1: only the paper's single best anchor).")
 @click.option("--box-loss", type=click.Choice(["terms", "probiou"]), default="probiou", show_default=True,
               help="probiou: 1 - ProbIoU of the decoded box and its label (the boxes' Gaussians), as YOLOv8-OBB "
-                   "trains; terms: the paper's centre, size and angle terms. In 40 minutes probiou won on the set "
-                   "it was chosen on and on a fresh one: held-out mAP@0.5 0.489 against 0.453, mAP@0.5:0.95 0.202 "
-                   "against 0.176 (bench/ABLATION.md).")
+                   "trains; terms: the paper's centre, size and angle terms. In 40 minutes (seed 0) probiou led: held-out "
+                   "mAP@0.5 0.451 against 0.444 over five sets, mAP@0.5:0.95 0.193 against 0.177, inside the spread "
+                   "of three seeds of the default (0.418-0.451; bench/ABLATION.md).")
 @click.option("--neighbour-cells/--no-neighbour-cells", default=False, show_default=True,
               help="Let the two cells beside a label's centre cell predict it too (YOLOv5's cell margin of 0.5); "
                    "lost in one 20-minute budget: held-out mAP@0.5 0.156 against 0.212 (bench/ABLATION.md).")

@@ -4,16 +4,17 @@ a checkpoint every epoch, resumable, logged.
 Schedule (``lr_schedule``): ``step``, the paper's, is learning rate ``lr`` for the first two thirds of all
 iterations, then ``lr / 10``; ``cosine`` falls from ``lr`` to ``lr / 100`` along half a cosine, as the
 YOLOv5 and YOLOv8 recipes do.
-Three measured departures from the paper's settings are the defaults: ``lr`` 1e-2 (from scratch in a
-half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training loss
-27.9 at 1e-3 vs 19.2 at 1e-2), ``positive_iou`` 0.5 (several responsible anchors per label,
-:mod:`detector.loss`) and ``box_loss`` ``probiou`` (40 minutes, a held-out set nothing else was chosen on:
-mAP@0.5 0.489 vs 0.453 with the paper's terms, mAP@0.5:0.95 0.202 vs 0.176). Darknet's burn-in ramps
-the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per image,
-the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the
-checkpoints keep the running average of the weights (:mod:`detector.ema`; ``average``). Measured against
-the alternatives in one CPU budget (``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the
-cosine, and the average did not lose to the latest weights.
+Three departures from the paper's settings are the defaults. Two were measured: ``lr`` 1e-2 (from scratch
+in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training
+loss 27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.5 (several responsible anchors per label,
+:mod:`detector.loss`). The third, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes (seed 0, mean of
+five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and mAP@0.5:0.95 0.193 vs 0.177,
+both inside the spread of three seeds. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first
+iterations -- from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough
+to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
+weights (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
+(``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the cosine, and the average did not lose
+to the latest weights.
 
 How long: ``budget`` seconds of wall-clock time (the default, :data:`DEFAULT_BUDGET_S`), or ``epochs``,
 which wins when given. A budget run times its first steps (:data:`PROBE_STEPS`), sets its number of
