@@ -1,7 +1,7 @@
 """Bounded memory for long renders: every per-process cache holds at most a stated number of bytes.
 
-A render worker keeps four caches -- decoded backgrounds, render assets (meshes with their textures),
-GL meshes, and sprites ready to composite -- and each grows with what the library and the background
+A render worker keeps five caches -- decoded backgrounds, render assets (meshes with their textures),
+GL meshes, the geometry procedural textures paint, and sprites ready to composite -- and each grows with what the library and the background
 folder hold unless bounded. The budgets below add up, with the process itself (Python, numpy, OpenCV,
 the OSMesa context and one frame's buffers, about 0.5 GB), to :data:`WORKER_BUDGET_BYTES` per worker,
 whatever the library holds; ``tests/test_memory.py`` renders a textured scan and checks that resident
@@ -25,7 +25,9 @@ BACKGROUND_BUDGET_BYTES = 256 * MiB
 #: Render assets: canonical meshes and their textures, as loaded from the library.
 ASSET_BUDGET_BYTES = 192 * MiB
 #: GL-ready meshes (a styled copy of an asset for one appearance, texture included).
-GL_MESH_BUDGET_BYTES = 128 * MiB
+GL_MESH_BUDGET_BYTES = 96 * MiB
+#: The geometry procedural textures paint (an asset subdivided, its normals), kept per asset.
+PAINTABLE_BUDGET_BYTES = 32 * MiB
 #: Sprites kept ready to composite (pixels, depth and face masks).
 SPRITE_BUDGET_BYTES = 256 * MiB
 

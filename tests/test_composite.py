@@ -52,6 +52,17 @@ def square_sprite(side=40, colour=(40, 40, 220), name="square", distance=0.4) ->
     return Sprite(name, "box", rgba, np.ones((side, side), np.float32), (face,), distance, np.eye(3), (0, 0))
 
 
+def test_sprite_pixels_are_bgr_premultiplied_by_alpha_rounded_to_nearest():
+    # Every colour level under every alpha: c * a / 255 rounded (half up), channels turned to BGR.
+    level, alpha = np.meshgrid(np.arange(256), np.arange(256))
+    rgba = np.stack([level, 255 - level, (level * 7) % 256, alpha], axis=-1).astype(np.uint8)
+    sprite = Sprite("swatch", "box", rgba, np.ones((256, 256), np.float32), (), 0.5, np.eye(3), (0, 0))
+    bgra = SpritePixels.of(sprite).bgra
+    expected = np.floor(rgba[..., 2::-1].astype(np.float64) * alpha[..., None] / 255.0 + 0.5)
+    np.testing.assert_array_equal(bgra[..., :3], expected)
+    np.testing.assert_array_equal(bgra[..., 3], alpha)
+
+
 def _grey(h=120, w=160):
     return np.full((h, w, 3), 100, np.uint8)
 

@@ -144,6 +144,24 @@ def test_rendering_is_deterministic_and_appearance_jitter_changes_colour_only():
     assert not np.array_equal(procedural_colours(vertices, 5), procedural_colours(vertices, 6))
 
 
+def test_a_texture_painted_on_kept_geometry_renders_exactly_as_one_built_afresh():
+    # The renderer keeps an asset's subdivided geometry and paints each new texture seed on it; a coated
+    # lid (its own primitive) and a box drawn with flat normals take the same path.
+    camera = make_camera("default", 160, 120).posed(Viewpoint(math.radians(40), 1.0, 0.4).T_world_cam([0, 0, 0.05]))
+    lid = [{"name": "top", "shape": "circle", "centre": [0, 0, 0.1], "normal": [0, 0, 1]}]
+    box = trimesh.creation.box([0.08, 0.06, 0.05])
+    box.apply_translation([0, 0, 0.025])
+    box.visual = trimesh.visual.ColorVisuals(box, face_colors=[200, 60, 60, 255])
+    for asset in (prepare_asset("can", _can(), "missing", lid), prepare_asset("can", box, "missing")):
+        first, second = (Appearance(texture_seed=seed, face_gloss=0.8) for seed in (5, 6))
+        kept = Renderer(supersample=3)
+        kept.render(_scene(camera, [ObjectPose("can", np.eye(4), first)]), {"can": asset})
+        painted = kept.render(_scene(camera, [ObjectPose("can", np.eye(4), second)]), {"can": asset})
+        afresh = Renderer(supersample=3).render(_scene(camera, [ObjectPose("can", np.eye(4), second)]), {"can": asset})
+        assert (painted.rgba[..., 3] == 255).sum() > 500
+        np.testing.assert_array_equal(painted.rgba, afresh.rgba)
+
+
 def test_hue_rotation_turns_the_rendered_colours_and_styling_adds_only_procedural_textures():
     red = np.array([[255, 0, 0, 128]], np.uint8)
     np.testing.assert_array_equal(rotate_hue(red, 2 * math.pi / 3)[0, :3] // 8, [0, 255 // 8, 0])

@@ -111,10 +111,12 @@ def test_editing_the_library_or_corrupting_an_entry_renders_again(library, tmp_p
     cache = SpriteCache(tmp_path, library, CAMERA)
     sprite = cache.get("box", VIEW, FIXED_LIGHTING, FIXED_APPEARANCE)
     path = cache.path("box", cache.key("box", VIEW, FIXED_LIGHTING, FIXED_APPEARANCE))
-    path.write_bytes(path.read_bytes()[:100])  # a truncated file
-    again = SpriteCache(tmp_path, library, CAMERA)
-    _assert_same_sprite(again.get("box", VIEW, FIXED_LIGHTING, FIXED_APPEARANCE), sprite)
-    assert again.misses == 1
+    whole = path.read_bytes()
+    for damaged in (whole[:100], whole[:len(whole) - 64]):  # cut in the header, cut in the compressed body
+        path.write_bytes(damaged)
+        again = SpriteCache(tmp_path, library, CAMERA)
+        _assert_same_sprite(again.get("box", VIEW, FIXED_LIGHTING, FIXED_APPEARANCE), sprite)
+        assert again.misses == 1 and path.read_bytes() == whole
     record_path = library / "box" / "primitive.json"
     original = record_path.read_text()
     try:

@@ -57,9 +57,8 @@ class SpritePixels:
 
     @classmethod
     def of(cls, sprite: Sprite) -> "SpritePixels":
-        rgba = sprite.rgba.astype(np.uint16)
-        alpha = rgba[..., 3:4]
-        bgra = np.concatenate([(rgba[..., 2::-1] * alpha + 127) // 255, alpha], axis=2).astype(np.uint8)
+        # OpenCV's premultiplication rounds as (c * a + 127) // 255, exactly.
+        bgra = cv2.cvtColor(cv2.cvtColor(sprite.rgba, cv2.COLOR_RGBA2BGRA), cv2.COLOR_RGBA2mRGBA)
         masks = tuple(face.visible.astype(np.uint8) * 255 for face in sprite.faces)
         visible = tuple(min(1.0, float(face.visible.sum()) / max(face.area_px, 1e-9)) for face in sprite.faces)
         record = dataclasses.replace(sprite, rgba=_NO_PIXELS, depth=_NO_DEPTH, faces=tuple(

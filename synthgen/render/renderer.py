@@ -41,8 +41,9 @@ import scipy.sparse.csgraph
 import trimesh
 from OpenGL import GL
 
-from synthgen.memory import ASSET_BUDGET_BYTES, GL_MESH_BUDGET_BYTES, BoundedCache, mesh_bytes
-from synthgen.render.appearance import procedural_texture_seed, rotate_hue, styled_mesh
+from synthgen.memory import (ASSET_BUDGET_BYTES, GL_MESH_BUDGET_BYTES, PAINTABLE_BUDGET_BYTES, BoundedCache,
+                             array_bytes, mesh_bytes)
+from synthgen.render.appearance import procedural_colours, procedural_texture_seed, rotate_hue, styled_mesh
 from synthgen.render.dents import box_depth, dent_face
 from synthgen.scene import Appearance, Camera, Scene
 
@@ -202,6 +203,7 @@ class Renderer:
         # Values: (the asset's trimesh, its GL mesh, bytes, its materials' scanned roughness and metallic);
         # holding the trimesh keeps id(asset.mesh) unique.
         self._meshes: BoundedCache = BoundedCache(mesh_budget_bytes, lambda item: item[2])
+        self._paintable: BoundedCache = BoundedCache(PAINTABLE_BUDGET_BYTES, lambda item: item.nbytes)
         self._uploaded: dict[int, pyrender.Mesh] = {}  # GL meshes in the context, by id
 
     def render(self, scene: Scene, assets: Mapping[str, RenderAsset]) -> Render:
@@ -297,11 +299,14 @@ class Renderer:
         glosses[key] = gloss
 
         def make():
-            styled = styled_mesh(asset.mesh, seed)
-            mesh = _coat(pyrender.Mesh.from_trimesh(styled, smooth=asset.mesh.visual.kind != "face"),
-                         _coated_faces(styled, asset.faces))
+            if seed is None:
+                mesh, _ = _gl_geometry(asset, asset.mesh)
+                nbytes = mesh_bytes(asset.mesh)
+            else:
+                paintable = self._paintable.get(id(asset.mesh), lambda: _Paintable.of(asset, seed))
+                mesh, nbytes = paintable.painted(seed), paintable.nbytes
             roles = [(p.material.roughnessFactor, p.material.metallicFactor, k == 1) for k, p in enumerate(mesh.primitives)]
-            return asset.mesh, mesh, mesh_bytes(styled), roles
+            return asset.mesh, mesh, nbytes, roles
 
         _, mesh, _, roles = self._meshes.get(key, make)
         for primitive, (roughness, metallic, coated) in zip(mesh.primitives, roles):
@@ -440,22 +445,62 @@ def _triangles(primitive) -> np.ndarray:
     return np.arange(len(primitive.positions)).reshape(-1, 3)
 
 
-def _coat(mesh: pyrender.Mesh, coated: np.ndarray | None) -> pyrender.Mesh:
+def _gl_geometry(asset: RenderAsset, styled: trimesh.Trimesh) -> tuple[pyrender.Mesh, list[np.ndarray]]:
+    """The pyrender mesh of ``styled`` (``asset``'s mesh as :func:`styled_mesh` makes it), its coated faces
+    apart (:func:`_coat`), and for each primitive the vertex of ``styled`` behind each of its vertices."""
+    smooth = asset.mesh.visual.kind != "face"
+    mesh = pyrender.Mesh.from_trimesh(styled, smooth=smooth)
+    source = np.arange(len(styled.vertices)) if smooth else styled.faces.ravel()  # from_trimesh's vertex order
+    mesh, used = _coat(mesh, _coated_faces(styled, asset.faces))
+    return mesh, [source[u] for u in used]
+
+
+@dataclass(frozen=True, eq=False)
+class _Paintable:
+    """An asset's GL geometry as procedural textures paint it -- subdivided, normals computed, coated faces
+    apart -- built once per asset: each texture seed then only colours its vertices (building the geometry
+    again was a quarter of a fresh sprite's time)."""
+
+    vertices: np.ndarray        # of the subdivided mesh, where the pattern is evaluated
+    mesh: pyrender.Mesh         # painted with the first seed (materials and geometry shared as a template)
+    sources: list[np.ndarray]   # per primitive, the subdivided mesh's vertex behind each of its vertices
+    nbytes: int
+
+    @classmethod
+    def of(cls, asset: RenderAsset, seed: int) -> "_Paintable":
+        styled = styled_mesh(asset.mesh, seed)
+        mesh, sources = _gl_geometry(asset, styled)
+        nbytes = array_bytes(styled.vertices, *sources, *(a for p in mesh.primitives
+                                                           for a in (p.positions, p.normals, p.indices)))
+        return cls(np.asarray(styled.vertices), mesh, sources, nbytes)
+
+    def painted(self, seed: int) -> pyrender.Mesh:
+        """A mesh of this geometry coloured by texture ``seed``, with materials of its own: exactly
+        :func:`_gl_geometry` of ``styled_mesh(mesh, seed)``."""
+        colours = procedural_colours(self.vertices, seed)
+        return pyrender.Mesh([pyrender.Primitive(positions=p.positions, normals=p.normals, color_0=colours[source],
+                                                 indices=p.indices, material=copy.copy(p.material), mode=p.mode)
+                              for p, source in zip(self.mesh.primitives, self.sources)])
+
+
+def _coat(mesh: pyrender.Mesh, coated: np.ndarray | None) -> tuple[pyrender.Mesh, list[np.ndarray]]:
     """``mesh`` (one primitive) as two: the faces not ``coated``, and the coated ones with a copy of the
     material (the same textures) whose gloss is set apart. Each keeps only the vertices it uses (llvmpipe
-    shades every vertex of a draw's buffer)."""
+    shades every vertex of a draw's buffer). Also, per primitive returned, the input vertex of each of its
+    vertices."""
     if coated is None or len(mesh.primitives) != 1:
-        return mesh
+        return mesh, [np.arange(len(p.positions)) for p in mesh.primitives]
     (p,) = mesh.primitives
     triangles = _triangles(p)
-    parts = []
+    parts, sources = [], []
     for selected, material in ((~coated, p.material), (coated, copy.copy(p.material))):
         used, indices = np.unique(triangles[selected], return_inverse=True)
         pick = (lambda a: None if a is None else np.asarray(a)[used])  # noqa: E731
         parts.append(pyrender.Primitive(positions=pick(p.positions), normals=pick(p.normals),
                                         texcoord_0=pick(p.texcoord_0), color_0=pick(p.color_0),
                                         indices=indices.reshape(-1, 3), material=material, mode=p.mode))
-    return pyrender.Mesh(parts)
+        sources.append(used)
+    return pyrender.Mesh(parts), sources
 
 
 def _upward_rectangle(faces: tuple[dict, ...], T_world_obj: np.ndarray) -> dict | None:

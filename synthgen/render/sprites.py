@@ -16,10 +16,10 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import lz4.block
 import numpy as np
 
 from synthgen.atomic import atomic_path
@@ -195,10 +195,11 @@ def _sprite_from_arrays(meta: dict, data: dict[str, np.ndarray]) -> Sprite:
 
 
 #: A sprite file: this line, the length of a JSON header (8 bytes, little-endian), the header (metadata and
-#: each array's name, dtype and shape), then the arrays' bytes in that order, zlib-compressed as one block.
+#: each array's name, dtype and shape), then the arrays' bytes in that order, LZ4-compressed as one block.
 #: (npz, a zip of one .npy per array, took a sixth of a warm worker's time to read back: a header parse and
-#: an inflate per array, a dozen arrays a sprite.)
-SPRITE_MAGIC = b"synthgen sprite\n"
+#: an inflate per array, a dozen arrays a sprite. zlib at level 1, the format before, compressed 230 KB
+#: sprites 2.8x in 3.6 ms and read them in 1.3 ms; LZ4 2.25x in 0.5 ms and 0.2 ms.)
+SPRITE_MAGIC = b"synthgen sprite lz4\n"
 
 
 def save_sprite(sprite: Sprite, path: str | Path) -> None:
@@ -206,7 +207,7 @@ def save_sprite(sprite: Sprite, path: str | Path) -> None:
     meta, arrays = _sprite_arrays(sprite)
     arrays = {name: np.ascontiguousarray(a) for name, a in arrays.items()}
     header = json.dumps({"meta": meta, "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in arrays.items()]})
-    body = zlib.compress(b"".join(a.tobytes() for a in arrays.values()), 1)
+    body = lz4.block.compress(b"".join(a.tobytes() for a in arrays.values()))
     with atomic_path(path) as tmp:
         tmp.write_bytes(SPRITE_MAGIC + len(header).to_bytes(8, "little") + header.encode() + body)
 
@@ -219,7 +220,7 @@ def load_sprite(path: str | Path) -> Sprite:
     start = len(SPRITE_MAGIC) + 8
     end = start + int.from_bytes(data[len(SPRITE_MAGIC):start], "little")
     header = json.loads(data[start:end])
-    body, arrays, offset = zlib.decompress(data[end:]), {}, 0
+    body, arrays, offset = lz4.block.decompress(data[end:]), {}, 0
     for name, dtype, shape in header["arrays"]:
         a = np.frombuffer(body, dtype=dtype, count=math.prod(shape), offset=offset).reshape(shape)
         arrays[name], offset = a, offset + a.nbytes
@@ -309,7 +310,7 @@ class SpriteCache:
                 sprite = load_sprite(path)
                 self.hits += 1
                 return sprite
-            except (OSError, ValueError, KeyError, zlib.error):
+            except (OSError, ValueError, KeyError, lz4.block.LZ4BlockError):
                 pass  # unreadable entry: render it again and replace it
         renderer = sprite_renderer(self.supersample)
         if object_name in self._unlabelled:
