@@ -51,6 +51,7 @@ YCB = {"master_chef_can": "auto", "tomato_soup_can": "cylinder", "tuna_fish_can"
        "wood_block": "auto", "foam_brick": "auto"}
 USER_CAMERA = dict(camera="custom", width=640, height=480, fx=1067.0)
 SIZES = (16, 64)
+SAMPLE = 32  # images of the configuration that the per-frame figures may draw
 
 
 def _user_inputs(tmp: Path) -> tuple[Path, Path, str]:
@@ -187,9 +188,9 @@ def run() -> list[Row]:
         load = os.getloadavg()[0]
         rate, start, cpu = _rate(config, SIZES, tmp / "rate")
         load = max(load, os.getloadavg()[0])
-        maker = SceneImageMaker(config)
-        plain_ms, pyrender_ms, maps_ms = _shadow_pass_cost(maker, 12)
-        plain = {variant: _plain_photo_figures(config.replace(plain_photo=variant), 24)
+        sample = config.replace(n=SAMPLE)  # the images the per-frame figures below draw (1..24)
+        plain_ms, pyrender_ms, maps_ms = _shadow_pass_cost(SceneImageMaker(sample), 12)
+        plain = {variant: _plain_photo_figures(sample.replace(plain_photo=variant), 24)
                  for variant in ("backdrop", "texture")}
         load = max(load, os.getloadavg()[0])
     real_detail, real_frames = _real_table_detail(DATA / "real-dev") if (DATA / "real-dev").is_dir() else (math.nan, 0)

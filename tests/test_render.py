@@ -109,6 +109,20 @@ def test_shading_at_pixel_centres_keeps_coverage_depth_and_masks():
     assert np.abs(centres.rgba[rim, :3].astype(int) - full.rgba[rim, :3]).mean() < 16
 
 
+def test_one_sample_a_pixel_gives_alpha_where_drawn_and_black_elsewhere():
+    camera = make_camera("default", 160, 120).posed(Viewpoint(math.radians(35), 0.5, 0.5).T_world_cam([0, 0, 0.05]))
+    assets = {"can": prepare_asset("can", _can(), texture="missing")}
+    scene = _scene(camera, [ObjectPose("can", np.eye(4), Appearance(texture_seed=3, hue_shift=0.4))])
+    one = Renderer(supersample=1).render(scene, assets)
+    centres = Renderer(supersample=1, supersample_shading=False).render(scene, assets)  # the same single sample
+    drawn = one.depth > 0
+    assert 500 < drawn.sum() < drawn.size
+    np.testing.assert_array_equal(one.rgba[..., 3], np.where(drawn, 255, 0))
+    np.testing.assert_array_equal(one.rgba[drawn], centres.rgba[drawn])
+    assert not one.rgba[~drawn].any()
+    np.testing.assert_array_equal(one.masks[0], drawn)
+
+
 def test_two_objects_get_separate_masks_and_the_nearer_wins():
     camera = make_camera("default", 160, 120).posed(Viewpoint(math.radians(10), 0.0, 0.6).T_world_cam([0, 0, 0.05]))
     near, far = np.eye(4), np.eye(4)

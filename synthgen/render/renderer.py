@@ -131,6 +131,12 @@ def asset_cache() -> BoundedCache:
     return BoundedCache(ASSET_BUDGET_BYTES, lambda asset: mesh_bytes(asset.mesh))
 
 
+def _uint8(rgba: np.ndarray) -> np.ndarray:
+    """Float RGBA, colour in levels and alpha in [0, 1], as uint8 RGBA."""
+    rgba[..., 3] *= 255.0
+    return np.clip(np.rint(rgba), 0, 255).astype(np.uint8)
+
+
 def _box_filter(fine: np.ndarray, s: int) -> np.ndarray:
     """The mean of each ``s x s`` block of a float32 image (OpenCV's area filter: exact for whole factors)."""
     if s == 1:
@@ -238,7 +244,12 @@ class Renderer:
                 turned = rotate_hue(colour, obj.appearance.hue_shift)
                 colour = turned if len(nodes) == 1 else np.where((owner == k + 1)[..., None], turned, colour)
 
-        if self.supersample_shading:
+        if s == 1 and self.supersample_shading:
+            # One sample a pixel: alpha is whether it was drawn, and colour is the clear colour 0 elsewhere
+            # (the same bytes as the float path below, which cost a 640x480 scene frame 9 ms more).
+            rgba = np.dstack([colour, drawn.view(np.uint8) * np.uint8(255)])
+            depth = depth_shaded
+        elif self.supersample_shading:
             # Colour is the clear colour 0 where nothing was drawn, so it is already premultiplied by coverage.
             fine = np.empty((*depth_shaded.shape, 4), np.float32)
             fine[..., :3] = colour
@@ -247,6 +258,7 @@ class Renderer:
             coarse[..., :3] /= np.maximum(coarse[..., 3:], 1e-6)
             centre = (slice(s // 2, None, s), slice(s // 2, None, s))
             depth, owner = np.ascontiguousarray(depth_shaded[centre]), owner[centre]
+            rgba = _uint8(coarse)
         else:
             fine_camera = scene.camera.supersampled(s)
             _, depth_fine = (None, depth_shaded) if s == 1 else self._draw_tiled(
@@ -255,8 +267,7 @@ class Renderer:
             coarse[..., :3] = _fill_edges(colour, drawn)
             coarse[..., 3] = _box_filter((depth_fine > 0).astype(np.float32), s)
             depth = depth_shaded
-        coarse[..., 3] *= 255.0
-        rgba = np.clip(np.rint(coarse), 0, 255).astype(np.uint8)
+            rgba = _uint8(coarse)
         masks = np.stack([owner == k + 1 for k in range(len(nodes))])
         return Render(rgba=rgba, depth=depth.astype(np.float32, copy=False), masks=masks)
 
