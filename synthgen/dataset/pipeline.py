@@ -274,7 +274,7 @@ class ImageMaker:
         if not self.config.sprite_cache:
             return self._render(name, entry), key
         return self._pixels.get(key, lambda: SpritePixels.of(
-            self.cache.get(name, entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose))), key
+            self.cache.get(name, entry.viewpoint, entry.lighting, entry.appearance, entry.stable_pose, key))), key
 
     def _render(self, name: str, entry: BankEntry) -> SpritePixels:
         """Bank ``entry`` of ``name`` rendered now (``--sprite-cache off``: the naive pipeline)."""

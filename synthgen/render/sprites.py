@@ -294,9 +294,10 @@ class SpriteCache:
         return self.root / object_name / f"{key}.sprite"
 
     def get(self, object_name: str, viewpoint: Viewpoint, lighting: Lighting, appearance: Appearance,
-            stable_pose: int = 0) -> Sprite:
-        """The sprite of ``object_name`` resting in ``stable_pose`` from ``viewpoint``: cached or rendered."""
-        key = self.key(object_name, viewpoint, lighting, appearance, stable_pose)
+            stable_pose: int = 0, key: str | None = None) -> Sprite:
+        """The sprite of ``object_name`` resting in ``stable_pose`` from ``viewpoint``: cached or rendered.
+        ``key``: its :meth:`key`, where the caller holds it already."""
+        key = key or self.key(object_name, viewpoint, lighting, appearance, stable_pose)
         if key in self._memory:
             self.hits += 1
         return self._memory.get(key, lambda: self._read_or_render(object_name, key, viewpoint, lighting,
