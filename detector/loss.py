@@ -45,7 +45,8 @@ the angle term for circles. Which shapes are squares and circles is decided by
 Measured (cpu preset fitting 48 rendered close-ups, 150 steps, same seed): angle error 3.7 deg
 periodic vs 7.4 deg paper, mAP@0.5:0.95 0.60 vs 0.56.
 
-``box_loss="probiou"`` replaces the centre, size and angle terms with one: ``PROBIOU_WEIGHT * (1 - ProbIoU)``
+``box_loss="probiou"`` (the default, as in ``synthgen train``; ``"terms"`` is the paper's) replaces the centre,
+size and angle terms with one: ``PROBIOU_WEIGHT * (1 - ProbIoU)``
 of each responsible predictor's decoded box and its label (:func:`synthgen.geometry.probiou_pairwise`,
 YOLOv8-OBB's box loss). It compares the two boxes' Gaussians, so it weighs centre, size and angle errors
 by how much they move the box, and it needs no periodic case: a box's Gaussian is the same turned by
@@ -208,7 +209,7 @@ def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_mar
 def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tensor, mode: str = "periodic",
                    weights: LossWeights = LossWeights(), ignore_iou: float = 0.5,
                    positive_iou: float | None = None, cell_margin: float = 0.0,
-                   iou_objectness: bool = False, box_loss: str = "terms") -> tuple[torch.Tensor, dict]:
+                   iou_objectness: bool = False, box_loss: str = "probiou") -> tuple[torch.Tensor, dict]:
     """Total loss (scalar) and its terms, for raw head output (B, H, W, A, 6 + C) and labels (N, 7)
     ``[batch, cls, cx, cy, w, h, angle_deg]``, or (N, 8) with an ignore flag last (module docstring).
     ``cell_margin`` must be the model's (:class:`detector.model.ModelConfig`)."""

@@ -267,7 +267,7 @@ def test_loss_gradient_vanishes_on_the_encoded_target(mode, margin):
     for k in range(len(tg.a)):
         raw[tg.b[k], tg.gy[k], tg.gx[k], tg.a[k]] = _encode(tg, k, margin)
     raw.requires_grad_(True)
-    loss, terms = detection_loss(raw, label, ANCHORS, mode, cell_margin=margin)
+    loss, terms = detection_loss(raw, label, ANCHORS, mode, cell_margin=margin, box_loss="terms")
     loss.backward()
     rboxes, _, _ = decode(raw.detach(), ANCHORS, cell_margin=margin)
     for k in range(len(tg.a)):
@@ -350,7 +350,7 @@ def test_an_ignored_label_is_neither_positive_nor_negative():
     left, terms, grad = objectness_grad(torch.cat([label, torch.ones(1, 1)], dim=1))
     assert pulled < 0 < pushed  # a label pulls its predictor up; an empty image pushes it down
     assert left == 0.0  # flagged ignore: neither
-    assert terms["centre"] == terms["size"] == terms["angle"] == terms["obj"] == terms["cls"] == 0.0
+    assert terms["box"] == terms["obj"] == terms["cls"] == 0.0  # the default box loss: ProbIoU's one term
     assert terms["noobj"] > 0 and torch.equal(grad[..., :5], torch.zeros_like(grad[..., :5]))
     assert (grad[..., 5] == background[..., 5]).float().mean() > 0.9  # elsewhere the background as usual
     unflagged = torch.cat([label, torch.zeros(1, 1)], dim=1)  # an explicit 0 flag is an ordinary label
