@@ -472,6 +472,7 @@ class _Paintable:
     apart -- built once per asset: each texture seed then only colours its vertices (building the geometry
     again was a quarter of a fresh sprite's time)."""
 
+    source: trimesh.Trimesh     # the asset's mesh, held so that the id it is kept under stays unique
     vertices: np.ndarray        # of the subdivided mesh, where the pattern is evaluated
     mesh: pyrender.Mesh         # painted with the first seed (materials and geometry shared as a template)
     sources: list[np.ndarray]   # per primitive, the subdivided mesh's vertex behind each of its vertices
@@ -483,7 +484,7 @@ class _Paintable:
         mesh, sources = _gl_geometry(asset, styled)
         nbytes = array_bytes(styled.vertices, *sources, *(a for p in mesh.primitives
                                                            for a in (p.positions, p.normals, p.indices)))
-        return cls(np.asarray(styled.vertices), mesh, sources, nbytes)
+        return cls(asset.mesh, np.asarray(styled.vertices), mesh, sources, nbytes)
 
     def painted(self, seed: int) -> pyrender.Mesh:
         """A mesh of this geometry coloured by texture ``seed``, with materials of its own: exactly
