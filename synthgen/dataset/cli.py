@@ -69,7 +69,8 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--procedural-objects", type=float, default=0.0, show_default=True,
               help="Share (0-1) of the objects in each image that are random procedural cans and boxes (household "
                    "sizes, random printed labels, each split its own 32-object bank) instead of library objects; "
-                   "0 = off. Available but unmeasured: no A/B has yet chosen a default or shown a benefit.")
+                   "0 = off. Measured once on the user path, 0.5 lost on held-out images of the same scans "
+                   "(mAP@0.5 0.233 against 0.367) and on real-dev (bench/MODES.md).")
 @click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
               help="off: render every object of every image (the naive pipeline; same output).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)
