@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import trimesh
 
-from synthgen.memory import MiB, BoundedCache, array_bytes
 from synthgen.scene import Appearance
 
 #: ``--appearance fixed``: the mesh as scanned.
@@ -79,10 +78,6 @@ def procedural_colours(points: np.ndarray, seed: int) -> np.ndarray:
     return np.column_stack([np.round(rgb), np.full(len(points), 255.0)]).astype(np.uint8)
 
 
-#: Subdivided copies by mesh (the mesh kept, so its id stays unique): each texture seed reuses one.
-_SUBDIVIDED: BoundedCache = BoundedCache(64 * MiB, lambda item: array_bytes(item[1], item[2]))
-
-
 def procedural_texture_seed(appearance: Appearance, texture: str) -> int | None:
     """The procedural texture an object is drawn with: its ``texture_seed`` when its mesh's texture is
     missing or the appearance is ``retextured``, else None (the mesh's own colours)."""
@@ -92,11 +87,12 @@ def procedural_texture_seed(appearance: Appearance, texture: str) -> int | None:
 def styled_mesh(mesh: trimesh.Trimesh, texture_seed: int | None) -> trimesh.Trimesh:
     """``mesh`` as the renderer uploads it: given a ``texture_seed`` (:func:`procedural_texture_seed`),
     procedural vertex colours on a copy subdivided finely enough (edges <= 1/24 of its size) to carry the
-    pattern; else ``mesh`` itself (hue and gloss are applied at draw time)."""
+    pattern; else ``mesh`` itself (hue and gloss are applied at draw time). The renderer keeps the
+    subdivided geometry per asset and repaints it for each seed (``renderer._Paintable``)."""
     if texture_seed is None:
         return mesh
-    _, vertices, faces = _SUBDIVIDED.get(id(mesh), lambda: (mesh, *trimesh.remesh.subdivide_to_size(
-        mesh.vertices, mesh.faces, max_edge=float(np.ptp(mesh.vertices, axis=0).max()) / 24.0)))
+    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces,
+                                                       max_edge=float(np.ptp(mesh.vertices, axis=0).max()) / 24.0)
     out = trimesh.Trimesh(vertices, faces, process=False)
     out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=procedural_colours(vertices, texture_seed))
     return out

@@ -132,7 +132,7 @@ def asset_cache() -> BoundedCache:
 
 
 def _uint8(rgba: np.ndarray) -> np.ndarray:
-    """Float RGBA, colour in levels and alpha in [0, 1], as uint8 RGBA."""
+    """Float RGBA, colour in levels and alpha in [0, 1], as uint8 RGBA (alpha is scaled in place)."""
     rgba[..., 3] *= 255.0
     return np.clip(np.rint(rgba), 0, 255).astype(np.uint8)
 
@@ -246,7 +246,8 @@ class Renderer:
 
         if s == 1 and self.supersample_shading:
             # One sample a pixel: alpha is whether it was drawn, and colour is the clear colour 0 elsewhere
-            # (the same bytes as the float path below, which cost a 640x480 scene frame 9 ms more).
+            # (the same bytes as the float path below, which cost a 640x480 scene frame 9 ms more in a
+            # profile, measured once).
             rgba = np.dstack([colour, drawn.view(np.uint8) * np.uint8(255)])
             depth = depth_shaded
         elif self.supersample_shading:
@@ -470,7 +471,7 @@ def _gl_geometry(asset: RenderAsset, styled: trimesh.Trimesh) -> tuple[pyrender.
 class _Paintable:
     """An asset's GL geometry as procedural textures paint it -- subdivided, normals computed, coated faces
     apart -- built once per asset: each texture seed then only colours its vertices (building the geometry
-    again was a quarter of a fresh sprite's time)."""
+    again was a quarter of a fresh sprite's time, measured once; ``bench dataset`` prints a sprite's CPU time)."""
 
     source: trimesh.Trimesh     # the asset's mesh, held so that the id it is kept under stays unique
     vertices: np.ndarray        # of the subdivided mesh, where the pattern is evaluated

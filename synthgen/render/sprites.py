@@ -198,7 +198,8 @@ def _sprite_from_arrays(meta: dict, data: dict[str, np.ndarray]) -> Sprite:
 #: each array's name, dtype and shape), then the arrays' bytes in that order, LZ4-compressed as one block.
 #: (npz, a zip of one .npy per array, took a sixth of a warm worker's time to read back: a header parse and
 #: an inflate per array, a dozen arrays a sprite. zlib at level 1, the format before, compressed 230 KB
-#: sprites 2.8x in 3.6 ms and read them in 1.3 ms; LZ4 2.25x in 0.5 ms and 0.2 ms.)
+#: sprites 2.8x in 3.6 ms and read them in 1.3 ms; LZ4 2.25x in 0.5 ms and 0.2 ms, measured once on 200
+#: demo sprites.)
 SPRITE_MAGIC = b"synthgen sprite lz4\n"
 
 
