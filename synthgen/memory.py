@@ -4,8 +4,8 @@ A render worker keeps five caches -- decoded backgrounds, render assets (meshes 
 GL meshes, the geometry procedural textures paint, and sprites ready to composite -- and each grows
 with what the library and the background folder hold unless bounded. The budgets below add up, with
 the process itself (Python, numpy, OpenCV, the OSMesa context and one frame's buffers, about 0.5 GB), to
-:data:`WORKER_BUDGET_BYTES` per worker, whatever the library holds; ``tests/test_memory.py`` renders a textured scan and checks that resident
-memory stops growing, and ``bench memory`` measures the peak.
+:data:`WORKER_BUDGET_BYTES` per worker, whatever the library holds; ``tests/test_memory.py`` renders a
+textured scan and checks that resident memory stops growing, and ``bench memory`` measures the peak.
 """
 
 from __future__ import annotations
