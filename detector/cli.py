@@ -54,6 +54,9 @@ from synthgen.options import SEED
               help="The head's residual block on the fused map (the paper's) or at the neck width; default: the "
                    "preset's (both: fused). At the neck width a cpu step is a fifth cheaper but learns less: "
                    "held-out mAP@0.5 0.419 against 0.437 in 40 minutes (bench/ABLATION.md).")
+@click.option("--width", type=float, default=None,
+              help="The backbone's channel multiplier (Darknet-53's channels times this, in multiples of 8); "
+                   "default: the preset's (cpu 0.125, paper 1).")
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
@@ -66,8 +69,8 @@ from synthgen.options import SEED
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
-          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, rect, mosaic, seed, workers, no_augment,
-          resume):
+          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, width, rect, mosaic, seed, workers,
+          no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
     from detector.train import parse_duration, train as train_fn
 
@@ -77,7 +80,7 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
                        augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                        neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
                        head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
-                       mosaic=mosaic)
+                       mosaic=mosaic, width=width)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -163,10 +163,10 @@ class Plan:
 
 HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "rect", "head_residual", "lr_schedule", "box_loss", "mosaic")  # what a resumed run may not change
+                "rect", "head_residual", "lr_schedule", "box_loss", "mosaic", "width")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
                  "iou_objectness": False, "rect": False, "head_residual": None,
-                 "lr_schedule": "step", "box_loss": "terms", "mosaic": 0.0}  # what runs from before a flag existed did
+                 "lr_schedule": "step", "box_loss": "terms", "mosaic": 0.0, "width": None}  # what runs from before a flag existed did
 
 
 def flag_words(flags: dict) -> str:
@@ -177,7 +177,7 @@ def flag_words(flags: dict) -> str:
         value = flags.get(key)
         if key in switch:
             words.append(f"--{'' if value else 'no-'}{switch[key]}")
-        elif value is not None or key != "head_residual":  # no --head-residual: the preset's
+        elif value is not None or key not in ("head_residual", "width"):  # not given: the preset's
             words.append(f"--{key.replace('_', '-')} {value}")
     return " ".join(words)
 
@@ -220,7 +220,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
           head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
-          mosaic: float = 0.0) -> dict:
+          mosaic: float = 0.0, width: float | None = None) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -237,6 +237,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     head's residual block (:mod:`detector.mrf`); by default the preset's. ``lr_schedule``: ``step`` or
     ``cosine`` (module docstring). ``box_loss``: ``terms`` or ``probiou`` (:mod:`detector.loss`).
     ``mosaic``: the chance that a training item is a mosaic of four images (:func:`detector.data.mosaic`).
+    ``width``: the backbone's channel multiplier instead of the preset's (:mod:`detector.darknet53`).
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -261,6 +262,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
     if not 0 <= mosaic <= 1:
         raise UserError(f"--mosaic {mosaic:g} must be a chance between 0 and 1, e.g. 0.5")
+    if width is not None and not 0 < width <= 2:
+        raise UserError(f"--width {width:g} must be a channel multiplier in (0, 2], e.g. 0.25")
     if workers is not None and workers < 0:
         raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
     sources = parse_data(data)
@@ -285,7 +288,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
                    "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
-                   "box_loss": box_loss, "mosaic": mosaic}
+                   "box_loss": box_loss, "mosaic": mosaic, "width": width}
     last = out / "last.pt"
     if last.exists() and not resume:
         raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
@@ -304,6 +307,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         config = replace(preset_config(preset, img), cell_margin=0.5 if neighbour_cells else 0.0)
         if head_residual is not None:
             config = replace(config, fused_residual=head_residual == "fused")
+        if width is not None:
+            config = replace(config, width=width)
         wh = canvas_label_sizes(records, config.img)
         try:
             anchors = torch.from_numpy(fit_anchors(wh, config.num_sizes, config.angles, np.random.default_rng([seed, 1])))
