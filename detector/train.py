@@ -365,7 +365,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
             "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect,
             "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "mosaic": mosaic,
-            "canvas": list(canvas), "processes": world}
+            "width": width, "canvas": list(canvas), "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):

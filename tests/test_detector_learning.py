@@ -178,19 +178,25 @@ def test_train_mixes_datasets_in_every_batch(tmp_path, monkeypatch):
     read, seen = data_module.read_image, []
     monkeypatch.setattr(data_module, "read_image", lambda path: seen.append(Path(path)) or read(path))
     result = _cli("train", "--data", synth, "--data", f"{real}:0.25", "--out", tmp_path / "run", "--img", 64,
-                  "--epochs", 1, "--batch", 4, "--no-augment", "--head-residual", "neck")
+                  "--epochs", 1, "--batch", 4, "--no-augment", "--head-residual", "neck", "--width", 0.25)
     assert result.exit_code == 0, result.output
     batches = [seen[k:k + 4] for k in range(0, 11, 4)][:3]  # 11 training images: batches of 4, 4, 3 (then val)
     assert [sum(p.is_relative_to(real) for p in b) for b in batches] == [1, 1, 1]  # 0.25 of 4 (and of 3, rounded)
     ckpt = load_checkpoint(tmp_path / "run" / "last.pt")
     assert ckpt["args"]["data"] == [f"{synth}:0.75", f"{real}:0.25"]
     assert not ckpt["config"]["fused_residual"]  # --head-residual neck overrides the cpu preset's fused map
+    assert ckpt["config"]["width"] == 0.25 and ckpt["model"]["backbone.stages.0.0.0.weight"].shape[0] == 16
+    result = _cli("train", "--data", synth, "--data", f"{real}:0.25", "--out", tmp_path / "run", "--img", 64,
+                  "--epochs", 2, "--batch", 4, "--no-augment", "--head-residual", "neck", "--width", 0.25, "--resume")
+    assert result.exit_code == 0, result.output  # the same flags resume the run
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["epoch"] == 2
 
 
 @pytest.mark.parametrize("args,needle", [
     (["train", "--data", "{tmp}/nothing", "--out", "{tmp}/run"], "no such dataset folder"),
     (["train", "--data", "{toy}", "--out", "{tmp}/run", "--img", "100"], "multiple of 32"),
     (["train", "--data", "{toy}", "--out", "{tmp}/run", "--angle-loss", "paper"], "add --box-loss terms"),
+    (["train", "--data", "{toy}", "--out", "{tmp}/run", "--width", "0"], "channel multiplier"),
     (["eval", "--weights", "{tmp}/missing.pt", "--data", "{toy}", "--split", "train"], "missing.pt"),
     (["eval", "--weights", "{toy}/annotations/instances_train.json", "--data", "{toy}", "--split", "train"],
      "not a detector checkpoint"),
