@@ -65,8 +65,8 @@ import torch
 from torch.nn import functional as F
 
 from detector.model import BOX_FIELDS, CLASS_NAMES, MAX_LOG_SCALE, OUTPUT_STRIDE, decode, decode_boxes
-from synthgen.geometry import (angle_diff_deg, angle_period, ellipse_iou_pairwise, probiou_pairwise, rbox_iou_matrix,
-                               rbox_iou_pairwise)
+from synthgen.geometry import (angle_diff_deg, angle_period, ellipse_iou_pairwise, overlapped_above, probiou_pairwise,
+                               rbox_iou_matrix, rbox_iou_pairwise)
 
 ANGLE_LOSSES = ("paper", "periodic")
 BOX_LOSSES = ("terms", "probiou")
@@ -175,9 +175,7 @@ def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, 
         mask = torch.zeros(rboxes.shape[:-1], dtype=torch.bool, device=raw.device)
         for b in labels[:, 0].unique().long().tolist():
             gts = labels[labels[:, 0] == b][:, 2:7]
-            flat = rboxes[b].reshape(-1, 5)
-            best = rbox_iou_matrix(flat.double(), gts.double()).max(dim=1).values
-            mask[b] = (best > ignore_iou).view(mask.shape[1:])
+            mask[b] = overlapped_above(rboxes[b].reshape(-1, 5).double(), gts.double(), ignore_iou).view(mask.shape[1:])
     return mask
 
 

@@ -21,10 +21,10 @@ from detector.data import Augmentation, RboxDataset, collate, load_split, mosaic
 from detector.detect import Detection, torch_threads
 from detector.ema import MAX_DECAY, WeightAverage
 from detector.evaluate import average_precision, compute_metrics
-from detector.loss import angle_term, build_targets, detection_loss, predicted_iou
+from detector.loss import angle_term, build_targets, detection_loss, ignore_mask, predicted_iou
 from detector.model import PRESETS, ModelConfig, RotatedDetector, decode, preset_config
 from synthgen.errors import UserError
-from synthgen.geometry import rbox_to_polygon
+from synthgen.geometry import rbox_iou_matrix, rbox_to_polygon
 
 torch.set_num_threads(1)
 
@@ -332,6 +332,23 @@ def test_iou_objectness_targets_the_iou_of_the_predicted_box():
     binary = detection_loss(raw, label, ANCHORS, iou_objectness=False)[1]["obj"]
     aware = detection_loss(raw, label, ANCHORS, iou_objectness=True)[1]["obj"]
     assert binary < 1e-3 < aware  # the IoU target punishes confidence in a poor box
+
+
+def test_predictors_whose_box_overlaps_a_label_are_kept_out_of_the_background():
+    torch.manual_seed(3)
+    raw = torch.randn(2, 6, 8, len(ANCHORS), 8) * 0.5
+    boxes = decode(raw, ANCHORS, cell_margin=0.0)[0]
+    labels = []
+    for b in range(2):  # labels near some predicted boxes: some predictors overlap one above 0.5, most do not
+        picked = boxes[b].reshape(-1, 5)[torch.randperm(6 * 8 * len(ANCHORS))[:3]]
+        picked[:, :2] += torch.randn(3, 2) * 4
+        labels.append(torch.cat([torch.full((3, 1), float(b)), torch.zeros(3, 1), picked], dim=1))
+    labels = torch.cat(labels)
+    mask = ignore_mask(raw, ANCHORS, labels, 0.5, 0.0)
+    for b in range(2):
+        iou = rbox_iou_matrix(boxes[b].reshape(-1, 5).double(), labels[labels[:, 0] == b, 2:7].double())
+        assert torch.equal(mask[b].reshape(-1), iou.max(dim=1).values > 0.5)  # the matrix, thresholded
+    assert 3 <= int(mask.sum()) < mask.numel() // 4
 
 
 def test_an_ignored_label_is_neither_positive_nor_negative():

@@ -229,6 +229,20 @@ def test_rotated_nms_equals_naive_greedy_nms(shape, to_shapely):
         assert got.tolist() == expected
 
 
+@pytest.mark.parametrize("shape", ["rectangle", "ellipse"])
+def test_overlapped_above_is_the_iou_matrix_thresholded(shape):
+    rng = np.random.default_rng(11)
+    boxes, _ = clustered_candidates(rng, 400, 10)
+    boxes_t = torch.tensor(boxes, dtype=torch.float64)
+    others = boxes_t[:6]  # some boxes overlap them far above and far below each threshold, some not at all
+    for threshold in (0.1, 0.5, 0.8):
+        expected = g.shape_iou_matrix(boxes_t, others, shape).max(dim=1).values > threshold
+        got = g.overlapped_above(boxes_t, others, threshold, shape)
+        assert 6 <= int(expected.sum()) < len(boxes) and torch.equal(got, expected)
+    assert not g.overlapped_above(boxes_t, others[:0], 0.5, shape).any()
+    assert g.overlapped_above(boxes_t[:0], others, 0.5, shape).shape == (0,)
+
+
 def test_rotated_nms_edge_cases():
     empty = g.rotated_nms(torch.zeros((0, 5)), torch.zeros(0), 0.5)
     assert empty.dtype == torch.long and empty.numel() == 0

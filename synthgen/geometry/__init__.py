@@ -68,7 +68,7 @@ from synthgen.geometry.rbox import (
 # The torch half (vectorised IoU and NMS) loads on first use, so numpy-only callers such as the
 # render workers do not pay for importing torch.
 _TORCH_NAMES = ("rbox_iou_matrix", "rbox_iou_pairwise", "ellipse_iou_matrix", "ellipse_iou_pairwise", "shape_iou_matrix",
-                "rotated_nms", "probiou_matrix", "probiou_pairwise", "fast_nms")
+                "rotated_nms", "overlapped_above", "probiou_matrix", "probiou_pairwise", "fast_nms")
 
 
 def __getattr__(name):

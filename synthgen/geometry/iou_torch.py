@@ -322,6 +322,19 @@ def shape_iou_matrix(a, b, shape, n=64):
     return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), spec)
 
 
+def overlapped_above(rboxes, others, iou_threshold, shape="rectangle", n=64):
+    """``(N,)`` bool: which of ``rboxes (N, 5)`` some box of ``others (M, 5)`` overlaps with IoU >
+    ``iou_threshold``; the same as ``shape_iou_matrix(rboxes, others, shape, n).max(1) > iou_threshold``, but the
+    bounding-box bound keeps pairs that cannot pass from the kernel, and each box meets its likeliest
+    match first (as NMS does)."""
+    spec = _shape(shape, n)
+    boxes = _as_rboxes(rboxes, "rboxes")
+    out = torch.zeros(boxes.shape[0], dtype=torch.bool, device=boxes.device)
+    if boxes.shape[0] and len(others):
+        out[_suppressed(_as_rboxes(others, "others").to(boxes), boxes, spec, iou_threshold)] = True
+    return out
+
+
 def rotated_nms(rboxes, scores, iou_threshold, shape="rectangle", block=256):
     """Greedy NMS: indices (``LongTensor``, by falling score) of the boxes kept from ``rboxes (N, 5)``.
 
