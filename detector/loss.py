@@ -172,11 +172,11 @@ def ignore_mask(raw: torch.Tensor, anchors: torch.Tensor, labels: torch.Tensor, 
     """(B, H, W, A) True where a decoded prediction overlaps some label of its image above ``ignore_iou``."""
     with torch.no_grad():
         rboxes, _, _ = decode(raw.detach().float(), anchors, cell_margin=cell_margin)
-        mask = torch.zeros(rboxes.shape[:-1], dtype=torch.bool, device=raw.device)
-        for b in labels[:, 0].unique().long().tolist():
-            gts = labels[labels[:, 0] == b][:, 2:7]
-            mask[b] = overlapped_above(rboxes[b].reshape(-1, 5).double(), gts.double(), ignore_iou).view(mask.shape[1:])
-    return mask
+        per_image = rboxes.shape[1:-1].numel()
+        own = labels[:, 0].long()[:, None] * per_image + torch.arange(per_image, device=raw.device)  # (N, P)
+        pairs = own.reshape(-1), torch.arange(len(labels), device=raw.device).repeat_interleave(per_image)
+        over = overlapped_above(rboxes.reshape(-1, 5).double(), labels[:, 2:7].double(), ignore_iou, pairs=pairs)
+    return over.view(rboxes.shape[:-1])
 
 
 def responsible_boxes(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_margin: float

@@ -239,6 +239,14 @@ def test_overlapped_above_is_the_iou_matrix_thresholded(shape):
         expected = g.shape_iou_matrix(boxes_t, others, shape).max(dim=1).values > threshold
         got = g.overlapped_above(boxes_t, others, threshold, shape)
         assert 6 <= int(expected.sum()) < len(boxes) and torch.equal(got, expected)
+    group, other_group = torch.arange(len(boxes)) % 2, torch.tensor([0, 1, 0, 1, 0, 1])  # two images' boxes
+    i, j = torch.meshgrid(torch.arange(len(boxes)), torch.arange(6), indexing="ij")
+    same = group[i] == other_group[j]
+    got = g.overlapped_above(boxes_t, others, 0.5, shape, pairs=(i[same], j[same]))
+    expected = torch.zeros(len(boxes), dtype=torch.bool)
+    for k in (0, 1):  # each image asked on its own
+        expected[group == k] = g.shape_iou_matrix(boxes_t[group == k], others[other_group == k], shape).max(1).values > 0.5
+    assert torch.equal(got, expected) and not torch.equal(got, g.overlapped_above(boxes_t, others, 0.5, shape))
     assert not g.overlapped_above(boxes_t, others[:0], 0.5, shape).any()
     assert g.overlapped_above(boxes_t[:0], others, 0.5, shape).shape == (0,)
 

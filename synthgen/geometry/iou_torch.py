@@ -250,24 +250,30 @@ def _pairwise(a, b, shape):
     return out
 
 
-def _candidate_pairs(a, b, shape, iou_above=None):
+def _candidate_pairs(a, b, shape, iou_above=None, pairs=None):
     """Index pairs ``(i, j)`` whose axis-aligned bounding boxes overlap: the only pairs with IoU > 0.
 
     With ``iou_above``, only the pairs whose IoU can exceed it, by the bound
     ``IoU <= m / (A_a + A_b - m)`` with ``m = min(A_a, A_b, bounding-box overlap area)``; the bound
-    is returned too (else ``None``), to test the likeliest pairs first.
+    is returned too (else ``None``), to test the likeliest pairs first. ``pairs`` = ``(i, j)``: only
+    among these, instead of every pair.
     """
     ea, eb = shape.half_extent(a), shape.half_extent(b)
-    rows = max(1, (1 << 21) // max(1, b.shape[0]))  # bounds the dense (rows, M) tests
-    found_i, found_j = [], []
-    for start in range(0, a.shape[0], rows):
-        sa, se = a[start : start + rows], ea[start : start + rows]
-        meet = (sa[:, None, 0] - b[None, :, 0]).abs() <= se[:, None, 0] + eb[None, :, 0]
-        meet &= (sa[:, None, 1] - b[None, :, 1]).abs() <= se[:, None, 1] + eb[None, :, 1]
-        i, j = meet.nonzero(as_tuple=True)
-        found_i.append(i + start)
-        found_j.append(j)
-    i, j = torch.cat(found_i), torch.cat(found_j)
+    if pairs is not None:
+        i, j = pairs
+        meet = ((a[i, 0:2] - b[j, 0:2]).abs() <= ea[i] + eb[j]).all(dim=1)
+        i, j = i[meet], j[meet]
+    else:
+        rows = max(1, (1 << 21) // max(1, b.shape[0]))  # bounds the dense (rows, M) tests
+        found_i, found_j = [], []
+        for start in range(0, a.shape[0], rows):
+            sa, se = a[start : start + rows], ea[start : start + rows]
+            meet = (sa[:, None, 0] - b[None, :, 0]).abs() <= se[:, None, 0] + eb[None, :, 0]
+            meet &= (sa[:, None, 1] - b[None, :, 1]).abs() <= se[:, None, 1] + eb[None, :, 1]
+            i, j = meet.nonzero(as_tuple=True)
+            found_i.append(i + start)
+            found_j.append(j)
+        i, j = torch.cat(found_i), torch.cat(found_j)
     if iou_above is None:
         return i, j, None
     ei, ej = ea[i], eb[j]
@@ -322,16 +328,19 @@ def shape_iou_matrix(a, b, shape, n=64):
     return _matrix(a, _as_rboxes(b, "b").to(dtype=a.dtype), spec)
 
 
-def overlapped_above(rboxes, others, iou_threshold, shape="rectangle", n=64):
+def overlapped_above(rboxes, others, iou_threshold, shape="rectangle", n=64, pairs=None):
     """``(N,)`` bool: which of ``rboxes (N, 5)`` some box of ``others (M, 5)`` overlaps with IoU >
-    ``iou_threshold``; the same as ``shape_iou_matrix(rboxes, others, shape, n).max(1) > iou_threshold``, but the
-    bounding-box bound keeps pairs that cannot pass from the kernel, and each box meets its likeliest
-    match first (as NMS does)."""
+    ``iou_threshold``; the same as ``shape_iou_matrix(rboxes, others, shape, n).max(1) > iou_threshold``, but
+    the bounding-box bound keeps pairs that cannot pass from the kernel, which then runs once on the rest.
+    ``pairs`` = ``(i, j)`` index tensors: ask only of these pairs (such as each box with the others of its own
+    image in a batch), as if the IoU of every other pair were 0."""
     spec = _shape(shape, n)
     boxes = _as_rboxes(rboxes, "rboxes")
+    others = _as_rboxes(others, "others").to(boxes)
     out = torch.zeros(boxes.shape[0], dtype=torch.bool, device=boxes.device)
-    if boxes.shape[0] and len(others):
-        out[_suppressed(_as_rboxes(others, "others").to(boxes), boxes, spec, iou_threshold)] = True
+    if boxes.shape[0] and others.shape[0]:
+        i, j, _ = _candidate_pairs(boxes, others, spec, iou_threshold, pairs)
+        out[i[_pairwise(boxes[i], others[j], spec) > iou_threshold]] = True
     return out
 
 

@@ -1,0 +1,81 @@
+"""Training speed on this machine's cores (issue 12, item 7): training images/s of the cpu preset at its
+defaults, run three ways on a 640x480 dataset of the demo objects --
+
+* one process with one torch thread,
+* one process with every core's thread (what ``synthgen train`` does by itself),
+* ``torchrun --nproc_per_node 2``: two processes with one thread each, sharing each batch (DDP, gloo),
+* one process with one thread and one data-loading process (``--workers 1``).
+
+Each run trains :data:`EPOCHS` epochs of :data:`IMAGES` images with no validation split, so an epoch's
+seconds in ``log.csv`` are training alone; the rate is the images of the later epochs over their seconds
+(the first epoch also sets up kernels and caches). The machine may be shared: the load average is
+reported beside the rates.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from bench import Row
+
+IMAGES = 320  # batch 8: 40 steps an epoch
+EPOCHS = 3
+
+
+def _dataset(out: Path) -> Path:
+    """A 640x480 paste-mode set of the demo objects, every image in the train split."""
+    from synthgen.dataset.backgrounds import demo_backgrounds
+    from synthgen.dataset.config import RenderConfig
+    from synthgen.dataset.writer import render
+    from synthgen.meshes.demo import demo
+
+    meshes, backgrounds = out / "meshes", out / "backgrounds"
+    demo(meshes)
+    demo_backgrounds(backgrounds, n=8, seed=3)
+    render(RenderConfig(meshes=meshes, backgrounds=backgrounds, out=out / "data", n=IMAGES, seed=3, workers=2,
+                        split=(1.0, 0.0, 0.0)))
+    return out / "data"
+
+
+def _rate(data: Path, out: Path, threads: int, processes: int, workers: int = 0) -> float:
+    """Training images/s of the later epochs of ``synthgen train --epochs EPOCHS`` run this way."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "SYNTHGEN_QUIET": "1"}
+    train = ["-m", "synthgen", "train", "--data", str(data), "--out", str(out), "--epochs", str(EPOCHS),
+             "--device", "cpu", "--workers", str(workers)]
+    launcher = [sys.executable] if processes == 1 else [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
+    subprocess.run(launcher + train, env=env, check=True, capture_output=True)
+    with open(out / "log.csv") as f:
+        seconds = [float(row["seconds"]) for row in csv.DictReader(f)][1:]
+    return IMAGES * len(seconds) / sum(seconds)
+
+
+def run() -> list[Row]:
+    cores = os.cpu_count() or 1
+    with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
+        tmp = Path(tmp)
+        data = _dataset(tmp)
+        loads = [os.getloadavg()[0]]
+        one = _rate(data, tmp / "one", 1, 1)
+        loads.append(os.getloadavg()[0])
+        threads = _rate(data, tmp / "threads", cores, 1)
+        loads.append(os.getloadavg()[0])
+        ddp = _rate(data, tmp / "ddp", 1, 2)
+        loads.append(os.getloadavg()[0])
+        loader = _rate(data, tmp / "loader", 1, 1, workers=1)
+        loads.append(os.getloadavg()[0])
+    setting = f"cpu preset defaults, 640x480 demo set, batch 8; load average {min(loads):.1f}-{max(loads):.1f}"
+    return [
+        Row("training images/s, one process, one thread", one, "img/s", setting),
+        Row(f"training images/s, one process, {cores} threads (synthgen train's own)", threads, "img/s",
+            f"{threads / one:.2f}x one thread"),
+        Row("training images/s, torchrun 2 processes x 1 thread (DDP, gloo)", ddp, "img/s",
+            f"{ddp / threads:.2f}x one process with {cores} threads"),
+        Row("training images/s, one process x 1 thread, one data-loading process (--workers 1)", loader, "img/s",
+            f"{loader / one:.2f}x the same without it (first row)"),
+    ]
