@@ -23,7 +23,10 @@ from synthgen.options import SEED
                    "keeps its own budget's remaining time).")
 @click.option("--epochs", type=int, default=None, help="Train this many epochs instead of a budget (wins when given).")
 @click.option("--batch", type=int, default=8, show_default=True)
-@click.option("--img", type=int, default=None, help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416).")
+@click.option("--img", type=int, default=None,
+              help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416). For the cpu preset "
+                   "320 and 416 lost in 20 minutes, and 192 in 40 (held-out scene mAP@0.5 0.203 against "
+                   "0.212-0.263; bench/ABLATION.md).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in).")
 @click.option("--lr-schedule", type=click.Choice(["step", "cosine"]), default="step", show_default=True,
@@ -56,7 +59,8 @@ from synthgen.options import SEED
                    "held-out mAP@0.5 0.419 against 0.437 in 40 minutes (bench/ABLATION.md).")
 @click.option("--width", type=float, default=None,
               help="The backbone's channel multiplier (Darknet-53's channels times this, in multiples of 8); "
-                   "default: the preset's (cpu 0.125, paper 1).")
+                   "default: the preset's (cpu 0.125, paper 1). 0.25 lost in 40 minutes: held-out mAP@0.5 0.313 "
+                   "against 0.343-0.379 for two seeds of the default (bench/ABLATION.md).")
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
                    "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")

@@ -8,11 +8,9 @@ checkpoints and logs; decisions that depend on the clock (a budget run's length,
 taken by process 0 and broadcast (:func:`agree`), so every process takes the same number of steps.
 Without torchrun's environment (``WORLD_SIZE`` unset or 1) every function here is a no-op.
 
-Measured on the 2-core machine while other work kept its load average near 8 (so only roughly): one
-epoch of 160 rendered images, batch 8, ``--img 256`` -- one process with two threads 78-102 s (52 s of
-CPU), two processes with one thread each 11.7-11.8 s (about 20 s of CPU for the whole run), one process
-with one thread 16.2 s: under contention two threads in one process mostly wait on each other, and two
-processes are the faster way to use two cores.
+On this 2-core machine, quiet, two processes with one thread each train 1.21 times as many images a
+second as one process with two threads (``python -m bench train``, twice: 32.0 against 26.5 and 43.6
+against 35.9 images/s), since a second thread does little for the cpu preset's small tensors.
 """
 
 from __future__ import annotations
