@@ -1,6 +1,7 @@
 """Detector benchmarks: FPS of both presets at their input sizes (forward alone, and the whole ``detect`` call
 with letterbox, decoding and rotated NMS), NMS time for 2,000 candidates, and the mAP of the trained
-cpu preset beside the classical baseline on a held-out split (another seed, other backgrounds).
+cpu preset beside the classical baseline on a held-out split (another seed, other backgrounds); and the
+training loss's ignore mask for one batch.
 
 The held-out split needs the checkpoint ``make train`` leaves (runs/train/best.pt) and the mesh
 library (meshes/); it is rendered once into runs/bench/heldout (resumed on later runs).
@@ -75,6 +76,35 @@ def _nms_rows() -> list[Row]:
     return rows
 
 
+def _ignore_mask_rows() -> list[Row]:
+    """The loss's ignore mask for one training batch of the cpu preset (8 images at 256x192, 3 labels each,
+    placed near predicted boxes so that some overlap them), against the full IoU matrix per image."""
+    from detector.loss import ignore_mask
+    from detector.model import decode
+    from synthgen.geometry import rbox_iou_matrix
+
+    torch.set_num_threads(1)
+    model = untrained_model("cpu")
+    gen = torch.Generator().manual_seed(0)
+    with torch.inference_mode():
+        raw = model(torch.rand(8, 3, 192, 256, generator=gen))
+    boxes = decode(raw, model.anchors, cell_margin=0.0)[0].reshape(8, -1, 5)
+    picked = torch.randint(boxes.shape[1], (8, 3), generator=gen)
+    labels = torch.cat([torch.arange(8).repeat_interleave(3)[:, None].float(), torch.ones(24, 1),
+                        boxes[torch.arange(8)[:, None], picked].reshape(24, 5)
+                        + torch.randn(24, 5, generator=gen) * torch.tensor([4.0, 4.0, 4.0, 4.0, 10.0])], dim=1)
+
+    def per_image_matrix():
+        return torch.stack([rbox_iou_matrix(boxes[b].double(), labels[labels[:, 0] == b, 2:7].double()).max(1).values
+                            > 0.5 for b in range(8)])
+
+    same = torch.equal(ignore_mask(raw, model.anchors, labels, 0.5, 0.0).reshape(8, -1), per_image_matrix())
+    fast = 1e3 / _rate(lambda: ignore_mask(raw, model.anchors, labels, 0.5, 0.0))
+    full = 1e3 / _rate(per_image_matrix)
+    return [Row("loss ignore mask, one batch (8 images at 256x192, 24 labels), 1 thread", fast, "ms",
+                f"{full:.1f} ms the full IoU matrix per image; same mask: {same}")]
+
+
 def _heldout() -> Path | None:
     """Render (or resume) the held-out split: seed 1, backgrounds generated with another seed."""
     from click.testing import CliRunner
@@ -122,4 +152,4 @@ def _map_rows() -> list[Row]:
 def run() -> list[Row]:
     load = Row("machine load average (1 min) when the bench started", os.getloadavg()[0], "",
                "2 cores: above ~1 other work shares them and every rate below drops")
-    return [load] + _model_rows(2) + _model_rows(1) + _nms_rows() + _map_rows()
+    return [load] + _model_rows(2) + _model_rows(1) + _nms_rows() + _ignore_mask_rows() + _map_rows()

@@ -1,5 +1,5 @@
 """Training speed on this machine's cores (issue 12, item 7): training images/s of the cpu preset at its
-defaults, run three ways on a 640x480 dataset of the demo objects --
+defaults, run four ways on a 640x480 dataset of the demo objects --
 
 * one process with one torch thread,
 * one process with every core's thread (what ``synthgen train`` does by itself),
