@@ -1,10 +1,11 @@
 """Training speed on this machine's cores (issue 12, item 7): training images/s of the cpu preset at its
 defaults, run four ways on a 640x480 dataset of the demo objects --
 
-* one process with one torch thread,
-* one process with every core's thread (what ``synthgen train`` does by itself),
-* ``torchrun --nproc_per_node 2``: two processes with one thread each, sharing each batch (DDP, gloo),
-* one process with one thread and one data-loading process (``--workers 1``).
+* one process with one torch thread (``--processes 1``),
+* one process with every core's thread (``--processes 1``),
+* ``--processes 2``: two processes with one thread each, sharing each batch (DDP, gloo; what ``torchrun
+  --nproc_per_node 2`` starts too),
+* one process with one thread and one data-loading process (``--processes 1 --workers 1``).
 
 Each run trains :data:`EPOCHS` epochs of :data:`IMAGES` images with no validation split, so an epoch's
 seconds in ``log.csv`` are training alone; the rate is the images of the later epochs over their seconds
@@ -45,11 +46,9 @@ def _dataset(out: Path) -> Path:
 def _rate(data: Path, out: Path, threads: int, processes: int, workers: int = 0) -> float:
     """Training images/s of the later epochs of ``synthgen train --epochs EPOCHS`` run this way."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "SYNTHGEN_QUIET": "1"}
-    train = ["-m", "synthgen", "train", "--data", str(data), "--out", str(out), "--epochs", str(EPOCHS),
-             "--device", "cpu", "--workers", str(workers)]
-    launcher = [sys.executable] if processes == 1 else [
-        sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
-    subprocess.run(launcher + train, env=env, check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "synthgen", "train", "--data", str(data), "--out", str(out), "--epochs",
+                    str(EPOCHS), "--device", "cpu", "--workers", str(workers), "--processes", str(processes)],
+                   env=env, check=True, capture_output=True)
     with open(out / "log.csv") as f:
         seconds = [float(row["seconds"]) for row in csv.DictReader(f)][1:]
     return IMAGES * len(seconds) / sum(seconds)
@@ -72,9 +71,8 @@ def run() -> list[Row]:
     setting = f"cpu preset defaults, 640x480 demo set, batch 8; load average {min(loads):.1f}-{max(loads):.1f}"
     return [
         Row("training images/s, one process, one thread", one, "img/s", setting),
-        Row(f"training images/s, one process, {cores} threads (synthgen train's own)", threads, "img/s",
-            f"{threads / one:.2f}x one thread"),
-        Row("training images/s, torchrun 2 processes x 1 thread (DDP, gloo)", ddp, "img/s",
+        Row(f"training images/s, one process, {cores} threads", threads, "img/s", f"{threads / one:.2f}x one thread"),
+        Row("training images/s, 2 processes x 1 thread (--processes 2: DDP, gloo)", ddp, "img/s",
             f"{ddp / threads:.2f}x one process with {cores} threads"),
         Row("training images/s, one process x 1 thread, one data-loading process (--workers 1)", loader, "img/s",
             f"{loader / one:.2f}x the same without it (first row)"),

@@ -8,8 +8,9 @@ same held-out split; writes ``runs/bench/peer.json`` and keeps the peer's weight
 2. the peer trains in its own virtual environment (:mod:`bench.peer_train`), with the threads
    Ultralytics picks on the CPU and no data workers, offline, with its settings in runs/bench/peer-config,
    and Ultralytics' own exporter writes its ``best.onnx`` there too (``bench/peer_export.py``);
-3. synthgen trains with the same threads (``OMP_NUM_THREADS``) and no data workers (its CPU default)
-   for the same budget, with its default recipe, and ``synthgen export-model`` writes its ``best.onnx``;
+3. synthgen trains in one process (``--processes 1``) with the same threads (``OMP_NUM_THREADS``) and no
+   data workers (its CPU default) for the same budget, with its default recipe, and ``synthgen
+   export-model`` writes its ``best.onnx``;
 4. ``synthgen eval`` (this environment's) scores each on the held-out split ``H`` (``--split``, default test;
    default ``H``: the split ``bench_detector`` renders with another seed and other backgrounds into
    runs/bench/heldout) -- the peer through ``--weights ultralytics:PATH.onnx`` (:mod:`detector.ultralytics_peer`:
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> dict:
     _run([args.peer_python, ROOT / "bench" / "peer_export.py", peer_dir / "weights" / "best.pt"], env=offline)
     same_threads = {**quiet, "OMP_NUM_THREADS": str(threads)}
     _run(synthgen + ["train", "--data", data, "--out", ours_dir, "--budget", f"{budget_s:g}s", "--img", args.img,
-                     "--batch", args.batch, "--device", "cpu", "--workers", 0], env=same_threads)
+                     "--batch", args.batch, "--device", "cpu", "--workers", 0, "--processes", 1], env=same_threads)
     load["synthgen"] = os.getloadavg()
     _run(synthgen + ["export-model", ours_dir / "best.pt", "--onnx"], env=quiet)
     _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--split", args.split,

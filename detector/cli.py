@@ -70,21 +70,30 @@ from synthgen.options import SEED
                    "0.361 against 0.418-0.451 for three seeds of the default (bench/ABLATION.md).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
+@click.option("--processes", type=int, default=None,
+              help="Training processes on the CPU, sharing each batch (DDP) and the cores (default: one per core, "
+                   "at most one per 4 images of --batch; 1: one process with every core's threads). On 2 cores two "
+                   "processes beat one in 40 minutes: held-out mAP@0.5 0.387 against 0.362 with 18 % more steps "
+                   "(bench/ABLATION.md).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
           positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, width, rect, mosaic, seed, workers,
-          no_augment, resume):
-    """Train the rotated ellipse/rectangle detector on DATA's train split (under torchrun: in several processes)."""
+          processes, no_augment, resume):
+    """Train the rotated ellipse/rectangle detector on DATA's train split (on a multi-core CPU, or under torchrun:
+    in several processes)."""
+    from detector import ddp
+    from detector.detect import resolve_device
     from detector.train import parse_duration, train as train_fn
 
-    summary = train_fn(list(data), preset=preset, out=out, epochs=epochs,
-                       budget=None if budget is None else parse_duration(budget), batch=batch, img=img, device=device,
-                       resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
-                       augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
-                       neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
-                       head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
-                       mosaic=mosaic, width=width)
+    processes = ddp.processes_for(resolve_device(device), batch, processes)
+    summary = ddp.launch(processes, train_fn, data=list(data), preset=preset, out=out, epochs=epochs,
+                         budget=None if budget is None else parse_duration(budget), batch=batch, img=img,
+                         device=device, resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
+                         augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
+                         neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
+                         head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
+                         mosaic=mosaic, width=width)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -188,14 +188,17 @@ def save_checkpoint(path: Path, state: dict) -> None:
         torch.save(state, tmp)
 
 
-def validate(model: RotatedDetector, records, device, rect: bool) -> dict:
+def validate(model: RotatedDetector, records, device, rect: bool) -> dict | None:
     """mAP of the model as it stands on ``records`` (eval mode, low confidence threshold), each image on
-    the square canvas or, with ``rect``, on its fitted rectangle."""
+    the square canvas or, with ``rect``, on its fitted rectangle. Several training processes each score a
+    share of the images with process 0's weights; process 0 gets the mAP, the others ``None``."""
     was_training = model.training
+    ddp.same_weights(model)
     detector = Detector(model, CLASS_NAMES, device, conf=0.01, rect=rect)
-    predictions, _ = run_detector(detector, records, desc="val")
+    predictions, _ = run_detector(detector, ddp.share(records), desc="val")
     model.train(was_training)
-    return compute_metrics(predictions, [r.targets for r in records])[0]
+    predictions = ddp.gather_shares(predictions, len(records))
+    return None if predictions is None else compute_metrics(predictions, [r.targets for r in records])[0]
 
 
 def _write_log(out: Path, history: list[dict]) -> None:
@@ -283,8 +286,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         val_records = []  # nothing to score against: best.pt then follows the training loss
     dev = resolve_device(device)
     rank, world = ddp.start(dev)
-    if batch < world:
-        raise UserError(f"--batch {batch} is smaller than the {world} training processes; give each at least one image")
+    ddp.check_share(batch, world)
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
                    "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
@@ -377,8 +379,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         trained.train()
         sums: dict[str, float] = {}
         epochs_planned = math.ceil(plan.total / steps_per_epoch) if plan.total else "?"
-        bar = progress(loader, total=steps_per_epoch, desc=f"epoch {epoch + 1}/{epochs_planned}", unit="batch",
-                       disable=rank > 0)
+        bar = progress(loader, total=steps_per_epoch, desc=f"epoch {epoch + 1}/{epochs_planned}", unit="batch")
         steps, tick = 0, time.perf_counter()
         for images, labels in bar:
             if not plan.go_on(iteration):
@@ -413,8 +414,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             break
         t_end = time.perf_counter()
         row = {"epoch": epoch + 1, "iterations": iteration, "lr": rate, **{k: v / steps for k, v in sums.items()}}
+        val = validate(kept_model, val_records, dev, rect) if val_records else None  # each process a share
         if rank == 0:
-            val = validate(kept_model, val_records, dev, rect) if val_records else None
             row["val_mAP@0.5"] = val["mAP@0.5"] if val else None
             row["val_mAP@0.5:0.95"] = val["mAP@0.5:0.95"] if val else None
         history.append(row)

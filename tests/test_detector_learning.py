@@ -298,24 +298,86 @@ def test_a_budget_plan_follows_the_pace_when_the_first_steps_were_slow():
     assert plan.rate(plan.total - 1, 1e-2) == pytest.approx(1e-3)
 
 
-def test_two_processes_under_torchrun_write_the_same_kind_of_checkpoint(tmp_path):
+def test_train_starts_its_own_processes_as_torchrun_would(tmp_path):
+    """``synthgen train --processes 2`` trains exactly as ``torchrun --nproc_per_node 2`` does: the same
+    weights, steps and checkpoint."""
     import os
     import subprocess
     import sys
 
     data = make_toy_dataset(tmp_path / "toy", {"train": 9, "val": 2}, seed=6)
     env = {**os.environ, "SYNTHGEN_QUIET": "1", "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-               "-m", "synthgen", "train", "--data", str(data), "--out", str(tmp_path / "run"), "--img", "64",
-               "--batch", "4", "--epochs", "2", "--device", "cpu"]
-    result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    ckpt = load_checkpoint(tmp_path / "run" / "last.pt")
-    assert ckpt["args"]["processes"] == 2
+    flags = ["train", "--data", str(data), "--img", "64", "--batch", "4", "--epochs", "2", "--device", "cpu"]
+    launchers = {"torchrun": [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                              "-m", "synthgen", *flags],
+                 "own": [sys.executable, "-m", "synthgen", *flags, "--processes", "2"]}
+    for name, command in launchers.items():
+        result = subprocess.run([*command, "--out", str(tmp_path / name)], env=env, capture_output=True, text=True,
+                                timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+    a, b = (load_checkpoint(tmp_path / name / "last.pt") for name in launchers)
+    assert a["args"]["processes"] == b["args"]["processes"] == 2
     # 9 images in global batches of 4, 4 and 1; the last, smaller than the 2 processes, is skipped
-    assert [h["iterations"] for h in ckpt["history"]] == [2, 4]
-    detector = load(tmp_path / "run" / "best.pt", device="cpu")
+    assert [h["iterations"] for h in a["history"]] == [h["iterations"] for h in b["history"]] == [2, 4]
+    for k, v in a["trained"].items():
+        assert torch.equal(v, b["trained"][k]), k
+    detector = load(tmp_path / "own" / "best.pt", device="cpu")
     assert isinstance(detector.detect(np.zeros((96, 128, 3), np.uint8), conf=0.0), list)
+
+
+def _validate_in_two_processes(weights: Path, data: Path):
+    """Process r of :func:`detector.ddp.launch`: validation of ``weights`` on ``data``'s train split in a group."""
+    from detector import ddp
+    from detector.data import load_split
+    from detector.train import validate
+
+    ddp.start(torch.device("cpu"))
+    model = load(weights, device="cpu").model
+    if ddp.world()[0]:  # process 0's weights must be what every share is scored with
+        torch.nn.init.zeros_(next(model.parameters()))
+    try:
+        return validate(model, load_split(data, "train"), torch.device("cpu"), rect=True)
+    finally:
+        ddp.finish()
+
+
+def test_validation_shared_by_two_processes_scores_as_one_does(rendered8, trained):
+    from detector import ddp
+    from detector.data import load_split
+    from detector.train import validate
+
+    alone = validate(load(trained / "last.pt", device="cpu").model, load_split(rendered8, "train"),
+                     torch.device("cpu"), rect=True)
+    assert alone["mAP@0.5"] > 0.3  # the overfitted model finds its tops: a score worth comparing
+    shared = ddp.launch(2, _validate_in_two_processes, weights=trained / "last.pt", data=rendered8)
+    assert shared == alone
+
+
+def test_train_processes_follow_the_cores_and_the_batch(monkeypatch):
+    from detector.ddp import processes_for
+    from synthgen.errors import UserError
+
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    assert [processes_for(cpu, batch, None) for batch in (2, 4, 8, 16)] == [1, 1, 2, 2]
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: set(range(16)))
+    assert processes_for(cpu, 8, None) == 2 and processes_for(cpu, 64, None) == 16
+    assert processes_for(cpu, 8, 3) == 3 and processes_for(gpu, 64, None) == 1
+    for device, asked, words in ((cpu, 0, "1 or more"), (gpu, 2, "torchrun")):
+        with pytest.raises(UserError, match=words):
+            processes_for(device, 8, asked)
+    monkeypatch.setenv("WORLD_SIZE", "2")  # inside torchrun's processes: none of its own
+    assert processes_for(cpu, 8, None) == 1
+
+
+def test_train_bad_processes_is_one_line_exit_2_with_nothing_written(tmp_path):
+    toy = make_toy_dataset(tmp_path / "toy", {"train": 2})
+    result = _cli("train", "--data", toy, "--out", tmp_path / "run", "--processes", 3, "--batch", 2, "--img", 64)
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "smaller than the 3 training processes" in lines[0]
+    assert not (tmp_path / "run").exists()
 
 
 def test_onnx_export_detects_as_torch_does_and_detect_runs_it(rendered8, trained, tmp_path):
