@@ -11,9 +11,9 @@ Validation is shared out too: each process scores its :func:`share` of the image
 weights (:func:`same_weights`), and process 0 gathers the detections (:func:`gather_shares`). Without a
 process group (``WORLD_SIZE`` unset or 1) the group's functions do nothing or hand back their input.
 
-On this 2-core machine, quiet, two processes with one thread each train 1.21 times as many images a
-second as one process with two threads (``python -m bench train``, twice: 32.0 against 26.5 and 43.6
-against 35.9 images/s), since a second thread does little for the cpu preset's small tensors; at 20- and
+On this 2-core machine, quiet, two processes with one thread each train 1.16-1.21 times as many images
+a second as one process with two threads (``python -m bench train``, three runs: 32.0 against 26.5, 43.6
+against 35.9 and 45.3 against 39.2 images/s), since a second thread does little for the cpu preset's small tensors; at 20- and
 40-minute budgets they took 36 % and 18 % more steps and scored higher on held-out sets
 (``bench/ABLATION.md``, "Training speed").
 """
