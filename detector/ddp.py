@@ -4,17 +4,17 @@ between the processes. ``synthgen train`` starts its own processes on a multi-co
 
 Every process draws the same global batches (same seeds); process r trains on items r, r + N, ... of
 each, and DDP averages the gradients, so N processes take the steps one process would take with the
-whole batch (batch-norm statistics are each process's own share). Process 0 alone validates and writes
-checkpoints and logs; decisions that depend on the clock (a budget run's length, when to stop) are
+whole batch (batch-norm statistics are each process's own share). Process 0 alone writes checkpoints
+and logs; decisions that depend on the clock (a budget run's length, when to stop) are
 taken by process 0 and broadcast (:func:`agree`), so every process takes the same number of steps.
 Validation is shared out too: each process scores its :func:`share` of the images with process 0's
 weights (:func:`same_weights`), and process 0 gathers the detections (:func:`gather_shares`). Without a
 process group (``WORLD_SIZE`` unset or 1) the group's functions do nothing or hand back their input.
 
-On this 2-core machine, quiet, two processes with one thread each train 1.16-1.21 times as many images
-a second as one process with two threads (``python -m bench train``, three runs: 32.0 against 26.5, 43.6
-against 35.9 and 45.3 against 39.2 images/s), since a second thread does little for the cpu preset's small tensors; at 20- and
-40-minute budgets they took 36 % and 18 % more steps and scored higher on held-out sets
+On this 2-core machine, quiet, two processes with one thread each train 1.16-1.21 times as many images a
+second as one process with two threads (``python -m bench train``, three runs: 32.0 against 26.5, 43.6
+against 35.9 and 45.3 against 39.2 images/s), since a second thread does little for the cpu preset's small
+tensors; at 20- and 40-minute budgets they took 36 % and 18 % more steps and scored higher on held-out sets
 (``bench/ABLATION.md``, "Training speed").
 """
 
@@ -42,9 +42,9 @@ def world() -> tuple[int, int]:
 
 
 def processes_for(device: torch.device, batch: int, asked: int | None) -> int:
-    """How many processes ``synthgen train`` starts: ``asked`` when given (CPU only), else one per core of
-    this process's CPUs, no more than leave each :data:`IMAGES_PER_PROCESS` images of a ``batch``; one on a
-    GPU, and none of its own under torchrun (whose processes these already are)."""
+    """How many processes ``synthgen train`` starts: ``asked`` when given (CPU only), else one per core this
+    process may use, but few enough that each holds :data:`IMAGES_PER_PROCESS` images of a ``batch``; one on
+    a GPU, and none of its own under torchrun (whose processes these already are)."""
     if asked is not None and asked < 1:
         raise UserError(f"--processes {asked} must be 1 or more (1: one process with all the cores' threads)")
     if world()[1] > 1:
