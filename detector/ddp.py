@@ -29,6 +29,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from detector.detect import torch_threads
 from synthgen.errors import UserError
 
 #: Images of the global batch each process should hold at least, so that its batch-norm statistics
@@ -71,9 +72,10 @@ def check_share(batch: int, processes: int) -> int:
 
 def launch(processes: int, fn: Callable[..., Any], **kwargs) -> Any:
     """``fn(**kwargs)`` in ``processes`` processes of one process group, this one process 0; returns this
-    process's result. The cores are shared out as threads (at least one each). The others are fresh
-    (spawned) processes on this machine; an error they share with process 0 (bad input) is reported by
-    process 0 alone, and they are stopped when process 0 fails."""
+    process's result. The cores are shared out as threads (at least one each; this process's thread count
+    and environment are restored afterwards). The others are fresh (spawned) processes on this machine; an
+    error they share with process 0 (bad input) is reported by process 0 alone, and they are stopped when
+    process 0 fails."""
     if processes == 1:
         return fn(**kwargs)
     threads = max(1, len(os.sched_getaffinity(0)) // processes)
@@ -87,8 +89,8 @@ def launch(processes: int, fn: Callable[..., Any], **kwargs) -> Any:
         for other in others:
             other.start()
         os.environ.update(RANK="0", LOCAL_RANK="0")
-        torch.set_num_threads(threads)
-        result = fn(**kwargs)
+        with torch_threads(threads):
+            result = fn(**kwargs)
     except BaseException:
         for other in others:
             other.terminate()
