@@ -63,7 +63,7 @@ from synthgen.options import SEED
                    "against 0.343-0.379 for two seeds of the default (bench/ABLATION.md).")
 @click.option("--rect/--no-rect", default=True, show_default=True,
               help="Train on the rectangle of multiples of 32 that holds the letterboxed images (when they all "
-                   "have one shape) instead of the --img square: the same scale, fewer pixels, no quarter turns.")
+                   "have one shape) instead of the --img square: the same scale, fewer pixels.")
 @click.option("--mosaic", type=float, default=0.0, show_default=True,
               help="The chance that a training item is a mosaic of four images, one per quadrant about a random "
                    "point (YOLOv4's; labels the quadrants cut are ignored). 0.5 lost in 40 minutes: held-out mAP@0.5 "

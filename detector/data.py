@@ -4,7 +4,9 @@ Every geometric change of an image is one pixel-space similarity ``A`` (2x3) app
 with ``cv2.warpAffine`` and to its labels with :func:`synthgen.geometry.transform_rbox`, so the two can
 never disagree: the letterbox (scale the longer side to ``size``, centre, pad grey), then for training
 a random scale with a translation that keeps every label inside the canvas (labels are never cut),
-left-right and up-down flips and, on a square canvas, quarter turns. HSV jitter changes colours only.
+and left-right flips. No up-down flips or quarter turns: images keep the table's up near their own
+(:data:`synthgen.render.viewpoints.UPRIGHT_ROLL_DEG`), which tells a box's top from its sides. HSV jitter
+changes colours only.
 With ``mosaic`` (:func:`mosaic`) an item is four such images, each filling one quadrant about a random point.
 
 The canvas is the ``size`` square, or the rectangle :func:`training_canvas` chooses when every image of a
@@ -28,8 +30,7 @@ from detector.model import CLASS_NAMES
 from synthgen.dataset.coco import is_ignored
 from synthgen.errors import UserError
 from synthgen.pictures import PictureError, read_picture
-from synthgen.geometry import (affine_flip_lr, affine_flip_ud, affine_rot90, affine_similarity, as_homogeneous,
-                               rbox_to_polygon, transform_rbox)
+from synthgen.geometry import affine_flip_lr, affine_similarity, as_homogeneous, rbox_to_polygon, transform_rbox
 
 PAD_VALUE = 114  # grey of the letterbox border and of everything augmentation uncovers
 
@@ -117,8 +118,7 @@ class Augmentation:
 
     scale: tuple[float, float] = (0.75, 1.25)
     translate: float = 0.25  # at most this fraction of the canvas, and never pushing a label out
-    flips: bool = True
-    turns: bool = True
+    flips: bool = True  # left-right only: a mirror keeps the table's up
     hue: float = 0.015  # fraction of the hue circle
     saturation: float = 0.5  # multiplicative: 1 +- this
     value: float = 0.3
@@ -148,7 +148,7 @@ def training_canvas(records: list[ImageRecord], size: int) -> tuple[int, int]:
 def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], rboxes: np.ndarray,
                    aug: Augmentation) -> np.ndarray:
     """A random similarity (3x3) on the canvas (a square's side, or (width, height)) that keeps all of
-    ``rboxes`` (canvas px) inside it; quarter turns only on a square, which they map onto itself."""
+    ``rboxes`` (canvas px) inside it."""
     width, height = canvas_size(canvas)
     extent = np.array([width - 1, height - 1], dtype=np.float64)
     centre = extent / 2
@@ -168,10 +168,6 @@ def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], rbox
     M = as_homogeneous(affine_similarity(scale, 0.0, centre * (1 - scale) + t))
     if aug.flips and rng.random() < 0.5:
         M = as_homogeneous(affine_flip_lr(width)) @ M
-    if aug.flips and rng.random() < 0.5:
-        M = as_homogeneous(affine_flip_ud(height)) @ M
-    if aug.turns and width == height:
-        M = as_homogeneous(affine_rot90(int(rng.integers(4)), width, height)) @ M
     return M
 
 

@@ -449,7 +449,7 @@ def test_angle_error_respects_symmetry_and_skips_circles():
 # --- data ----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("canvas", [(128, 128), (128, 96)])
-def test_augmentation_moves_labels_with_the_image(canvas):
+def test_augmentation_moves_labels_with_the_image_and_keeps_its_up(canvas):
     rng = np.random.default_rng(7)
     _, labels = toy_image(rng, 160, 120, n_max=3)
     table = np.array([[0 if s == "ellipse" else 1, *r] for s, r in labels], float)
@@ -470,9 +470,8 @@ def test_augmentation_moves_labels_with_the_image(canvas):
         assert iou > 0.9, (seed, iou)  # a wrong map gives far less: rasterising small shapes alone costs ~7 %
         corners = rbox_to_polygon(moved[:, 1:]).reshape(-1, 2)
         assert corners.min() >= -0.5 and (corners.max(axis=0) <= [width - 0.5, height - 0.5]).all()  # never cut
-    turned = {m for m in maps if m[0] == 0}  # a quarter turn puts the linear map off its diagonal
-    assert len(maps - turned) == 4  # both flips, in all combinations
-    assert bool(turned) == (width == height)  # quarter turns on the square only
+    # the signs of the linear map: scaled, mirrored left-right or not, never turned or upside down
+    assert maps == {(1, 0, 0, 1), (-1, 0, 0, 1)}
 
 
 def test_a_mosaic_tiles_four_images_about_one_point_keeps_whole_labels_and_ignores_cut_ones():

@@ -81,6 +81,21 @@ def test_camera_looks_at_the_target_from_its_elevation():
     assert uv[0] > 319.5 and uv[1] < 239.5
 
 
+def test_default_views_keep_the_tables_up_near_the_images_up():
+    """A render's default camera is upright: a vertical stick at the target points up the image, turned by
+    at most the default roll (elevations below 90 deg, where up has a direction in the image)."""
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    target = np.zeros(3)
+    turns = []
+    for view in fibonacci_viewpoints(200, ViewSpec.parse("20:80"), np.random.default_rng(3)):
+        T_cam_world = np.linalg.inv(view.T_world_cam(target))
+        base, tip = project_points(K, T_cam_world, np.array([target, target + [0, 0, 0.05]]))
+        du, dv = tip - base
+        turns.append(math.degrees(math.atan2(du, -dv)))  # 0 when the stick points straight up the image
+    assert max(abs(t) for t in turns) <= 30.0 + 1e-6
+    assert max(abs(t) for t in turns) > 25.0  # the whole default range is drawn
+
+
 def test_bad_ranges_are_user_errors():
     assert parse_range("30:90", "--elevation", 0, 90) == (30.0, 90.0)
     assert parse_range("45", "--elevation", 0, 90) == (45.0, 45.0)

@@ -14,6 +14,7 @@ import click
 from synthgen.dataset.ray_backend import DEFAULT_CHUNK
 from synthgen.errors import UserError
 from synthgen.options import SEED
+from synthgen.render.viewpoints import DEFAULT_ROLL
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -41,7 +42,10 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--elevation", default="20:90", show_default=True,
               help="Camera elevation MIN:MAX, degrees above the table (from 20: a table seen from beside it).")
 @click.option("--distance", default="0.4:1.2", show_default=True, help="Camera distance MIN:MAX, metres.")
-@click.option("--roll", default="-180:180", show_default=True, help="Camera roll MIN:MAX about its axis, degrees.")
+@click.option("--roll", default=DEFAULT_ROLL, show_default=True,
+              help="Camera roll MIN:MAX about its axis, degrees. The default is a camera held or mounted upright: "
+                   "trained at any roll (-180:180, the default before), the user path's detector found fewer tops in "
+                   "upright held-out images: mAP@0.5 0.309-0.351 against 0.396-0.432, two seeds (bench/ABLATION.md).")
 @click.option("--objects-per-image", default="1:6", show_default=True, help="Objects pasted per image, MIN:MAX.")
 @click.option("--max-overlap", type=float, default=0.3, show_default=True,
               help="Largest fraction of an object's silhouette another may cover.")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from synthgen.errors import UserError, warn
-from synthgen.render.viewpoints import ViewSpec, parse_range
+from synthgen.render.viewpoints import DEFAULT_ROLL, ViewSpec, parse_range
 
 BLENDS = ("none", "feather", "poisson", "motion", "mix")
 #: Effects of the renders themselves that ``--realism`` can name besides the camera's (augment.CAMERA_EFFECTS).
@@ -77,7 +77,7 @@ class RenderConfig:
     fy: float | None = None
     elevation: str = "20:90"
     distance: str = "0.4:1.2"
-    roll: str = "-180:180"
+    roll: str = DEFAULT_ROLL
     objects_per_image: tuple[int, int] = (1, 6)
     max_overlap: float = 0.3
     blend: str = "mix"

@@ -29,8 +29,6 @@ Conventions
 
 from synthgen.geometry.affine import (
     affine_flip_lr,
-    affine_flip_ud,
-    affine_rot90,
     affine_similarity,
     as_homogeneous,
 )
@@ -81,8 +79,6 @@ def __getattr__(name):
 
 __all__ = [
     "affine_flip_lr",
-    "affine_flip_ud",
-    "affine_rot90",
     "affine_similarity",
     "angle_diff_deg",
     "angle_period",

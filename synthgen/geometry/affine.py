@@ -32,23 +32,3 @@ def affine_flip_lr(width):
     """The map of ``image[:, ::-1]`` (``cv2.flip(image, 1)``) for an image ``width`` pixels wide."""
     return np.array([[-1.0, 0.0, width - 1.0], [0.0, 1.0, 0.0]])
 
-
-def affine_flip_ud(height):
-    """The map of ``image[::-1]`` (``cv2.flip(image, 0)``) for an image ``height`` pixels high."""
-    return np.array([[1.0, 0.0, 0.0], [0.0, -1.0, height - 1.0]])
-
-
-def affine_rot90(k, width, height):
-    """The map of ``np.rot90(image, k)`` (k quarter turns counter-clockwise on screen).
-
-    ``width`` and ``height`` are the source image's; for odd ``k`` the result is ``height`` wide.
-    ``k = 1`` is ``cv2.rotate(image, cv2.ROTATE_90_COUNTERCLOCKWISE)``.
-    """
-    k = int(k) % 4
-    if k == 0:
-        return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    if k == 1:
-        return np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, width - 1.0]])
-    if k == 2:
-        return np.array([[-1.0, 0.0, width - 1.0], [0.0, -1.0, height - 1.0]])
-    return np.array([[0.0, -1.0, height - 1.0], [1.0, 0.0, 0.0]])

@@ -18,6 +18,12 @@ import numpy as np
 from synthgen.errors import UserError
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+#: The default roll range, +-degrees: a camera held or mounted upright, so the table's up stays near the
+#: image's up. That is what tells a box's top from its sides and a standing can's top from a lying can's
+#: cap; at any roll the two look alike, and a detector trained so finds fewer tops in upright frames
+#: (bench/ABLATION.md, "An upright camera").
+UPRIGHT_ROLL_DEG = 30.0
+DEFAULT_ROLL = f"{-UPRIGHT_ROLL_DEG:g}:{UPRIGHT_ROLL_DEG:g}"  # ``--roll``'s default
 
 
 @dataclass(frozen=True)
@@ -76,7 +82,7 @@ class ViewSpec:
 
     elevation: tuple[float, float] = (math.radians(30.0), math.radians(90.0))
     distance: tuple[float, float] = (0.4, 1.2)
-    roll: tuple[float, float] = (-math.pi, math.pi)
+    roll: tuple[float, float] = (-math.radians(UPRIGHT_ROLL_DEG), math.radians(UPRIGHT_ROLL_DEG))
 
     def __post_init__(self):
         (e0, e1), (d0, d1) = self.elevation, self.distance
@@ -89,7 +95,7 @@ class ViewSpec:
             raise UserError(f"roll {self.roll}: MIN is larger than MAX")
 
     @classmethod
-    def parse(cls, elevation: str = "20:90", distance: str = "0.4:1.2", roll: str = "-180:180") -> "ViewSpec":
+    def parse(cls, elevation: str = "20:90", distance: str = "0.4:1.2", roll: str = DEFAULT_ROLL) -> "ViewSpec":
         """From CLI strings: elevation and roll in degrees, distance in metres."""
         e0, e1 = parse_range(elevation, "--elevation", 0.0, 90.0)
         d0, d1 = parse_range(distance, "--distance", 1e-3, 1e3)
