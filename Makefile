@@ -66,7 +66,7 @@ PEER_VENV   ?= .peer-venv
 PEER_BUDGET ?= 40m
 $(PEER_VENV)/.installed: Makefile
 	@test -x $(PEER_VENV)/bin/python || $(PYTHON) -m venv $(PEER_VENV)
-	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics onnx click tqdm
+	$(PEER_VENV)/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1 ultralytics==8.4.190 onnx click tqdm
 	@touch $@
 bench-peer: train-data $(PEER_VENV)/.installed
 	$(BIN)/python -m bench.peer --data datasets/train --budget $(PEER_BUDGET) --peer-python $(PEER_VENV)/bin/python
