@@ -6,10 +6,11 @@ iterations, then ``lr / 10``; ``cosine`` falls from ``lr`` to ``lr / 100`` along
 YOLOv5 and YOLOv8 recipes do.
 Three departures from the paper's settings are the defaults. Two were measured: ``lr`` 1e-2 (from scratch
 in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training
-loss 27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.5 (several responsible anchors per label,
-:mod:`detector.loss`). The third, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes (seed 0, mean of
-five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and mAP@0.5:0.95 0.193 vs 0.177,
-both inside the spread of three seeds. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first
+loss 27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.35 (several responsible anchors per label,
+:mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.03-0.06 held-out
+mAP@0.5 on two seeds and two sets). The third, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes
+(seed 0, mean of five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and
+mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first
 iterations -- from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough
 to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
 weights (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
@@ -220,7 +221,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           budget: float | None = None, batch: int = 8, img: int | None = None, device: str = "auto",
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
-          positive_iou: float | None = 0.5, optimizer: str = "sgd", average: bool = True,
+          positive_iou: float | None = 0.35, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
           head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
           mosaic: float = 0.0, width: float | None = None) -> dict:
