@@ -41,8 +41,9 @@ from synthgen.options import SEED
                    "(paper needs --box-loss terms).")
 @click.option("--positive-iou", type=float, default=0.35, show_default=True,
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
-                   "(above 1: only the paper's single best anchor). 0.35 gives a label about 7 anchors, 0.5 about "
-                   "4; in 40 minutes 0.35 scored held-out mAP@0.5 0.600-0.635 against 0.554-0.579, two seeds on two sets (bench/ABLATION.md).")
+                   "(above 1: only the paper's single best anchor). 0.35 gives a label about 7 anchors, 0.5 "
+                   "about 4; in 40 minutes 0.35 scored mAP@0.5 0.631-0.661 against 0.569-0.582 on a held-out "
+                   "set that had no part in the choice, two seeds (bench/ABLATION.md).")
 @click.option("--box-loss", type=click.Choice(["terms", "probiou"]), default="probiou", show_default=True,
               help="probiou: 1 - ProbIoU of the decoded box and its label (the boxes' Gaussians), as YOLOv8-OBB "
                    "trains; terms: the paper's centre, size and angle terms. In 40 minutes (seed 0) probiou led: held-out "

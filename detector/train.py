@@ -7,12 +7,12 @@ YOLOv5 and YOLOv8 recipes do.
 Three departures from the paper's settings are the defaults. Two were measured: ``lr`` 1e-2 (from scratch
 in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training
 loss 27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.35 (several responsible anchors per label,
-:mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.03-0.06 held-out
-mAP@0.5 on two seeds and two sets). The third, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes
-(seed 0, mean of five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and
-mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first
-iterations -- from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough
-to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
+:mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.06-0.08 mAP@0.5 on
+a held-out set that had no part in the choice, two seeds). The third, ``box_loss`` ``probiou``, is
+YOLOv8-OBB's: in 40 minutes (seed 0, mean of five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the
+paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in
+ramps the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per
+image, the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
 weights (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
 (``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the cosine, and the average did not lose
 to the latest weights.
