@@ -44,8 +44,9 @@ bench: setup
 ## minutes this is not measured). Then evaluate it beside the classical baseline on its test split (its own
 ## renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
 ## remaining time. No tuning flags: `synthgen train`'s defaults are the best recipe measured (cpu preset at
-## 256 px on the fitted rectangle, SGD --lr 1e-2, --positive-iou 0.35, weight average; bench/ABLATION.md) and its default budget,
-## 40 minutes of wall-clock time to which the schedule, warm-up and decay are fitted.
+## 256 px on the fitted rectangle, SGD --lr 1e-2, --positive-iou 0.35, --anchor-fit, weight average;
+## bench/ABLATION.md) and its default budget, 40 minutes of wall-clock time to which the schedule, warm-up and
+## decay are fitted.
 TRAIN_IMAGES ?= 3000
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty

@@ -24,21 +24,24 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench" / "ablation"
 SQUARE = ["--no-rect"]  # the rows measured before --rect became the default
 TERMS = ["--box-loss", "terms"]  # the rows measured before --box-loss probiou became the default
+ONE_ANCHOR_SET = ["--positive-iou", "0.5", "--no-anchor-fit"]  # the rows measured before --positive-iou 0.35
 ROWS = {  # name: the flags that differ from today's default recipe
-    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE, *TERMS],
-    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE, *TERMS],
-    "img320-sgd-ema": ["--img", "320", *SQUARE, *TERMS],
-    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE, *TERMS],
-    "img256-sgd-ema": ["--img", "256", *SQUARE, *TERMS],
-    "neighbour-cells": ["--neighbour-cells", *SQUARE, *TERMS],
-    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE, *TERMS],
-    "iou-objectness": ["--iou-objectness", *SQUARE, *TERMS],
-    "rect-neck-residual": ["--head-residual", "neck", *TERMS],
-    "rect-fused-residual": [*TERMS],
-    "square-neck-residual": ["--no-rect", "--head-residual", "neck", *TERMS],
-    "cosine-schedule": ["--lr-schedule", "cosine", *TERMS],
-    "probiou-box-loss": [],
-    "mosaic": ["--mosaic", "0.5"],
+    "img416-sgd": ["--img", "416", "--no-ema", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "img320-sgd": ["--img", "320", "--no-ema", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "img320-sgd-ema": ["--img", "320", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "img320-adamw-ema": ["--img", "320", "--optimizer", "adamw", "--lr", "1e-3", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "img256-sgd-ema": ["--img", "256", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "neighbour-cells": ["--neighbour-cells", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "neighbour-cells-iou-objectness": ["--neighbour-cells", "--iou-objectness", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "iou-objectness": ["--iou-objectness", *SQUARE, *TERMS, *ONE_ANCHOR_SET],
+    "rect-neck-residual": ["--head-residual", "neck", *TERMS, *ONE_ANCHOR_SET],
+    "rect-fused-residual": [*TERMS, *ONE_ANCHOR_SET],
+    "square-neck-residual": ["--no-rect", "--head-residual", "neck", *TERMS, *ONE_ANCHOR_SET],
+    "cosine-schedule": ["--lr-schedule", "cosine", *TERMS, *ONE_ANCHOR_SET],
+    "probiou-box-loss": [*ONE_ANCHOR_SET],
+    "mosaic": ["--mosaic", "0.5", *ONE_ANCHOR_SET],
+    "positive-iou-0.35": ["--no-anchor-fit"],
+    "anchor-fit": [],
 }
 
 

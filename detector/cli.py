@@ -55,6 +55,12 @@ from synthgen.options import SEED
 @click.option("--iou-objectness/--no-iou-objectness", default=False, show_default=True,
               help="Train a responsible predictor's confidence towards its box's IoU with the label, not 1; lost in "
                    "one 20-minute budget: held-out mAP@0.5 0.160 against 0.212 (bench/ABLATION.md).")
+@click.option("--anchor-fit/--no-anchor-fit", default=True, show_default=True,
+              help="Train each responsible predictor's confidence towards its anchor's centred IoU with the label over "
+                   "that of the label's best anchor (1 for the best; less for the others --positive-iou adds), not 1 "
+                   "for all. In 40 minutes, one seed: held-out mAP@0.5 0.674-0.701 against 0.621-0.654 on six sets of "
+                   "the demo objects, 0.378-0.490 against 0.388-0.489 (a tie) on three of the user path's scans "
+                   "(bench/ABLATION.md).")
 @click.option("--head-residual", type=click.Choice(["fused", "neck"]), default=None,
               help="The head's residual block on the fused map (the paper's) or at the neck width; default: the "
                    "preset's (both: fused). At the neck width a cpu step is a fifth cheaper but learns less: "
@@ -80,8 +86,8 @@ from synthgen.options import SEED
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
-          positive_iou, box_loss, neighbour_cells, iou_objectness, head_residual, width, rect, mosaic, seed, workers,
-          processes, no_augment, resume):
+          positive_iou, box_loss, neighbour_cells, iou_objectness, anchor_fit, head_residual, width, rect, mosaic, seed,
+          workers, processes, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (on a multi-core CPU, or under torchrun:
     in several processes)."""
     from detector import ddp
@@ -93,7 +99,8 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
                          budget=None if budget is None else parse_duration(budget), batch=batch, img=img,
                          device=device, resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                          augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
-                         neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, rect=rect,
+                         neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, anchor_fit=anchor_fit,
+                         rect=rect,
                          head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
                          mosaic=mosaic, width=width)
     val = summary.get("val_mAP@0.5")

@@ -14,9 +14,11 @@ as well, with the same anchors: YOLOv5's three cells per label. Terms, summed an
 * size: squared error on sqrt(w), sqrt(h), both in grid cells (so their scale matches the offsets');
 * angle: ``paper`` -- binary cross-entropy between atan(ta)/pi + 1/2 and the label's offset from the
   anchor mapped the same way, (angle - angle_a)/180 + 1/2; ``periodic`` -- see below;
-* confidence: binary cross-entropy, target 1 for responsible predictors (or, with ``iou_objectness``,
-  the rotated IoU of the box each predicts with its label, as YOLOv5 does, so that the confidence ranks
-  boxes by how well they fit) and 0 for the rest, except
+* confidence: binary cross-entropy, target 1 for responsible predictors (with ``anchor_fit``, the
+  anchor's centred IoU with the label over that of the label's best anchor: 1 for the best, less for the
+  others that ``positive_iou`` adds, as YOLOv8's task-aligned targets are normalised per label; with
+  ``iou_objectness``, the rotated IoU of the box each predicts with its label, as YOLOv5 does, so that the
+  confidence ranks boxes by how well they fit) and 0 for the rest, except
   predictors whose decoded box already overlaps a label (rotated IoU > ``ignore_iou``), which are not
   pushed either way (YOLOv3);
 * classes: binary cross-entropy per class (one-hot target).
@@ -98,6 +100,7 @@ class Targets:
     wh_cells: torch.Tensor  # (M, 2) target w, h in grid cells (parameterisation chosen for the anchor)
     dangle_deg: torch.Tensor  # (M,) target angle offset from the anchor, [-90, 90)
     angle_k: torch.Tensor  # (M,) 2 (period 180), 4 (period 90) or 0 (no angle: circle)
+    anchor_fit: torch.Tensor  # (M,) the anchor's centred IoU with the label over the label's best anchor's
 
 
 def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, int], mode: str,
@@ -122,6 +125,7 @@ def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, 
     if positive_iou is not None:
         chosen |= iou >= positive_iou
     rows, a = np.nonzero(chosen)
+    fit = iou[rows, a] / np.maximum(iou.max(axis=1)[rows], 1e-12) if len(rows) else np.zeros(0)
     lab = lab[rows]
     cx, cy = lab[:, 2] / OUTPUT_STRIDE, lab[:, 3] / OUTPUT_STRIDE
     gx, gy = np.clip(np.floor(cx), 0, gw - 1), np.clip(np.floor(cy), 0, gh - 1)
@@ -132,7 +136,7 @@ def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, 
         beside_x = (step_x != 0) & (gx + step_x >= 0) & (gx + step_x < gw)
         beside_y = (step_y != 0) & (gy + step_y >= 0) & (gy + step_y < gh)
         keep = np.concatenate([np.ones(len(lab), bool), beside_x, beside_y])
-        lab, a = np.concatenate([lab] * 3)[keep], np.concatenate([a] * 3)[keep]
+        lab, a, fit = (np.concatenate([x] * 3)[keep] for x in (lab, a, fit))
         cx, cy = np.concatenate([cx] * 3)[keep], np.concatenate([cy] * 3)[keep]
         gx = np.concatenate([gx, gx + step_x, gx])[keep]
         gy = np.concatenate([gy, gy, gy + step_y])[keep]
@@ -152,7 +156,7 @@ def build_targets(labels: torch.Tensor, anchors: torch.Tensor, grid: tuple[int, 
         cls=t(lab[:, 1], torch.long),
         offset_xy=t(np.stack([cx - gx, cy - gy], axis=1)).clamp(-cell_margin, 1 + cell_margin),
         wh_cells=t(np.stack([tw, th], axis=1) / OUTPUT_STRIDE),
-        dangle_deg=t(dangle), angle_k=t(k))
+        dangle_deg=t(dangle), angle_k=t(k), anchor_fit=t(fit))
 
 
 def angle_term(pred_offset_rad: torch.Tensor, targets: Targets, mode: str) -> torch.Tensor:
@@ -207,10 +211,12 @@ def predicted_iou(p: torch.Tensor, anc: torch.Tensor, targets: Targets, cell_mar
 def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tensor, mode: str = "periodic",
                    weights: LossWeights = LossWeights(), ignore_iou: float = 0.5,
                    positive_iou: float | None = None, cell_margin: float = 0.0,
-                   iou_objectness: bool = False, box_loss: str = "probiou") -> tuple[torch.Tensor, dict]:
+                   iou_objectness: bool = False, box_loss: str = "probiou", anchor_fit: bool = False
+                   ) -> tuple[torch.Tensor, dict]:
     """Total loss (scalar) and its terms, for raw head output (B, H, W, A, 6 + C) and labels (N, 7)
     ``[batch, cls, cx, cy, w, h, angle_deg]``, or (N, 8) with an ignore flag last (module docstring).
-    ``cell_margin`` must be the model's (:class:`detector.model.ModelConfig`)."""
+    ``cell_margin`` must be the model's (:class:`detector.model.ModelConfig`); ``iou_objectness`` wins
+    over ``anchor_fit``."""
     raw = raw.float()
     batch, gh, gw, _, _ = raw.shape
     flagged = labels[:, 7] > 0 if labels.shape[1] > 7 else torch.zeros(len(labels), dtype=torch.bool,
@@ -224,7 +230,8 @@ def detection_loss(raw: torch.Tensor, labels: torch.Tensor, anchors: torch.Tenso
     positive = torch.zeros(raw.shape[:-1], dtype=torch.bool, device=raw.device)
     noobj = (~ignore_mask(raw, anchors, labels, ignore_iou, cell_margin) if len(labels)
              else torch.ones_like(obj_target, dtype=torch.bool))
-    obj_target[tg.b, tg.gy, tg.gx, tg.a] = predicted_iou(p, anc, tg, cell_margin) if iou_objectness else 1.0
+    obj_target[tg.b, tg.gy, tg.gx, tg.a] = (predicted_iou(p, anc, tg, cell_margin) if iou_objectness
+                                            else tg.anchor_fit if anchor_fit else 1.0)
     positive[tg.b, tg.gy, tg.gx, tg.a] = True
     noobj[positive] = False
     if flagged.any():

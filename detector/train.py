@@ -4,11 +4,13 @@ a checkpoint every epoch, resumable, logged.
 Schedule (``lr_schedule``): ``step``, the paper's, is learning rate ``lr`` for the first two thirds of all
 iterations, then ``lr / 10``; ``cosine`` falls from ``lr`` to ``lr / 100`` along half a cosine, as the
 YOLOv5 and YOLOv8 recipes do.
-Three departures from the paper's settings are the defaults. Two were measured: ``lr`` 1e-2 (from scratch
+Four departures from the paper's settings are the defaults. Three were measured: ``lr`` 1e-2 (from scratch
 in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training
-loss 27.9 at 1e-3 vs 19.2 at 1e-2) and ``positive_iou`` 0.35 (several responsible anchors per label,
+loss 27.9 at 1e-3 vs 19.2 at 1e-2), ``positive_iou`` 0.35 (several responsible anchors per label,
 :mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.06-0.08 mAP@0.5 on
-a held-out set that had no part in the choice, two seeds). The third, ``box_loss`` ``probiou``, is
+a held-out set that had no part in the choice, two seeds) and ``anchor_fit`` (their confidence targets graded
+by their anchors' fit: in 40 minutes 0.029-0.070 mAP@0.5 above targets of 1 on six held-out sets of the demo
+objects, a tie on three of the user path's scans; one seed each). The fourth, ``box_loss`` ``probiou``, is
 YOLOv8-OBB's: in 40 minutes (seed 0, mean of five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the
 paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in
 ramps the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per
@@ -164,15 +166,16 @@ class Plan:
 
 HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "rect", "head_residual", "lr_schedule", "box_loss", "mosaic", "width")  # what a resumed run may not change
+                "anchor_fit", "rect", "head_residual", "lr_schedule", "box_loss", "mosaic", "width")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
-                 "iou_objectness": False, "rect": False, "head_residual": None,
+                 "iou_objectness": False, "anchor_fit": False, "rect": False, "head_residual": None,
                  "lr_schedule": "step", "box_loss": "terms", "mosaic": 0.0, "width": None}  # what runs from before a flag existed did
 
 
 def flag_words(flags: dict) -> str:
     """``RESUME_FLAGS`` as typed: ``--preset cpu ... --no-ema --rect``."""
-    switch = {"average": "ema", "neighbour_cells": "neighbour-cells", "iou_objectness": "iou-objectness", "rect": "rect"}
+    switch = {"average": "ema", "neighbour_cells": "neighbour-cells", "iou_objectness": "iou-objectness",
+              "anchor_fit": "anchor-fit", "rect": "rect"}
     words = []
     for key in RESUME_FLAGS:
         value = flags.get(key)
@@ -222,7 +225,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.35, optimizer: str = "sgd", average: bool = True,
-          neighbour_cells: bool = False, iou_objectness: bool = False, rect: bool = True,
+          neighbour_cells: bool = False, iou_objectness: bool = False, anchor_fit: bool = True, rect: bool = True,
           head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
           mosaic: float = 0.0, width: float | None = None) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
@@ -235,7 +238,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``optimizer``: ``sgd`` (momentum, Nesterov) or ``adamw`` (decoupled weight decay).
     ``average``: validate and keep the running average of the weights (:mod:`detector.ema`).
     ``neighbour_cells``: a cell margin of 0.5, so that three cells answer for each label; ``iou_objectness``:
-    the confidence target of a responsible predictor is its box's IoU with the label (:mod:`detector.loss`).
+    the confidence target of a responsible predictor is its box's IoU with the label; ``anchor_fit``: its
+    anchor's fit to the label relative to the label's best anchor (:mod:`detector.loss`).
     ``rect``: train (and validate) on the rectangular canvas that fits the images (:func:`detector.data.
     training_canvas`), not the square. ``head_residual``: ``fused`` (the paper's) or ``neck`` width for the
     head's residual block (:mod:`detector.mrf`); by default the preset's. ``lr_schedule``: ``step`` or
@@ -290,7 +294,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ddp.check_share(batch, world)
     given_flags = {"preset": preset, "angle_loss": angle_loss, "positive_iou": positive_iou, "optimizer": optimizer,
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
-                   "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
+                   "anchor_fit": anchor_fit, "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
                    "box_loss": box_loss, "mosaic": mosaic, "width": width}
     last = out / "last.pt"
     if last.exists() and not resume:
@@ -366,7 +370,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "batch": batch, "img": config.img, "seed": seed, "lr": lr, "momentum": momentum,
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
-            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "rect": rect,
+            "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "anchor_fit": anchor_fit,
+            "rect": rect,
             "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "mosaic": mosaic,
             "width": width, "canvas": list(canvas), "processes": world}
     summary, state = (history[-1] if history else {}), None
@@ -393,7 +398,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
                 raw = trained(x)
             loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou,
                                           cell_margin=config.cell_margin, iou_objectness=iou_objectness,
-                                          box_loss=box_loss)
+                                          box_loss=box_loss, anchor_fit=anchor_fit)
             step_rule.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(step_rule)

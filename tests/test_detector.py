@@ -334,6 +334,24 @@ def test_iou_objectness_targets_the_iou_of_the_predicted_box():
     assert binary < 1e-3 < aware  # the IoU target punishes confidence in a poor box
 
 
+def test_anchor_fit_targets_each_anchors_fit_relative_to_the_labels_best_anchor():
+    label = _label(1, 50.0, 24.0, 20.0, cx=41.0, cy=27.0)
+    tg = build_targets(label, ANCHORS, (5, 5), "periodic", positive_iou=0.2)
+    centred = torch.tensor([[0.0, 0.0, 50.0, 24.0, 20.0]], dtype=torch.float64)
+    fit = rbox_iou_matrix(centred, torch.cat([torch.zeros(len(ANCHORS), 2), ANCHORS], 1).double())[0]
+    assert len(tg.a) > 2  # the best anchor and others the lower --positive-iou adds
+    assert torch.allclose(tg.anchor_fit.double(), fit[tg.a] / fit.max(), atol=1e-6)
+    assert float(tg.anchor_fit.max()) == pytest.approx(1.0) and float(tg.anchor_fit.min()) < 0.9
+    raw = torch.zeros(1, 5, 5, len(ANCHORS), 8, requires_grad=True)
+    with torch.no_grad():  # every responsible confidence at its anchor's fit
+        raw[tg.b, tg.gy, tg.gx, tg.a, 5] = torch.logit(tg.anchor_fit)
+    for anchor_fit in (True, False):  # the confidence terms pull those predictors only under binary targets
+        raw.grad = None
+        detection_loss(raw, label, ANCHORS, positive_iou=0.2, anchor_fit=anchor_fit)[0].backward()
+        pull = float(raw.grad[tg.b, tg.gy, tg.gx, tg.a, 5].abs().max())
+        assert (pull < 1e-6) == anchor_fit, (anchor_fit, pull)
+
+
 def test_predictors_whose_box_overlaps_a_label_are_kept_out_of_the_background():
     torch.manual_seed(3)
     raw = torch.randn(2, 6, 8, len(ANCHORS), 8) * 0.5
