@@ -100,8 +100,7 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
                          device=device, resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                          augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                          neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, anchor_fit=anchor_fit,
-                         rect=rect,
-                         head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
+                         rect=rect, head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
                          mosaic=mosaic, width=width)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"

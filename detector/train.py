@@ -166,7 +166,8 @@ class Plan:
 
 HEAD_RESIDUALS = ("fused", "neck")
 RESUME_FLAGS = ("preset", "angle_loss", "positive_iou", "optimizer", "average", "neighbour_cells", "iou_objectness",
-                "anchor_fit", "rect", "head_residual", "lr_schedule", "box_loss", "mosaic", "width")  # what a resumed run may not change
+                "anchor_fit", "rect", "head_residual", "lr_schedule", "box_loss", "mosaic",
+                "width")  # what a resumed run may not change
 OLD_RUN_FLAGS = {"positive_iou": None, "optimizer": "sgd", "average": False, "neighbour_cells": False,
                  "iou_objectness": False, "anchor_fit": False, "rect": False, "head_residual": None,
                  "lr_schedule": "step", "box_loss": "terms", "mosaic": 0.0, "width": None}  # what runs from before a flag existed did
@@ -371,9 +372,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "weight_decay": weight_decay, "angle_loss": angle_loss, "burn_in": burn_in, "augment": augment,
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
             "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "anchor_fit": anchor_fit,
-            "rect": rect,
-            "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss, "mosaic": mosaic,
-            "width": width, "canvas": list(canvas), "processes": world}
+            "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss,
+            "mosaic": mosaic, "width": width, "canvas": list(canvas), "processes": world}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
