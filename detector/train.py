@@ -10,9 +10,9 @@ loss 27.9 at 1e-3 vs 19.2 at 1e-2), ``positive_iou`` 0.35 (several responsible a
 :mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.06-0.08 mAP@0.5 on
 a held-out set that had no part in the choice, two seeds) and ``anchor_fit`` (their confidence targets graded
 by their anchors' fit: in 40 minutes 0.029-0.070 mAP@0.5 above targets of 1 on six held-out sets of the demo
-objects, a tie on three of the user path's scans; one seed each). The fourth, ``box_loss`` ``probiou``, is
-YOLOv8-OBB's: in 40 minutes (seed 0, mean of five held-out sets) it scored mAP@0.5 0.451 vs 0.444 for the
-paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in
+objects at seed 0; on the user path's scans a tie at seed 0 and 0.086-0.122 above on five sets at seed 1).
+The fourth, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes (seed 0, mean of five held-out sets)
+it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in
 ramps the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per
 image, the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
 weights (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
