@@ -58,8 +58,8 @@ from synthgen.options import SEED
 @click.option("--anchor-fit/--no-anchor-fit", default=True, show_default=True,
               help="Train each responsible predictor's confidence towards its anchor's centred IoU with the label over "
                    "that of the label's best anchor (1 for the best; less for the others --positive-iou adds), not 1 "
-                   "for all. In 40 minutes, one seed: held-out mAP@0.5 0.674-0.701 against 0.621-0.654 on six sets of "
-                   "the demo objects; on the user path's scans a tie at seed 0 (0.378-0.490 against 0.388-0.489, three "
+                   "for all. In 40 minutes: held-out mAP@0.5 0.674-0.701 against 0.621-0.654 on six sets of the demo "
+                   "objects (seed 0); on the user path's scans a tie at seed 0 (0.378-0.490 against 0.388-0.489, three "
                    "sets) and a lead at seed 1 (0.363-0.525 against 0.277-0.430, five) (bench/ABLATION.md).")
 @click.option("--head-residual", type=click.Choice(["fused", "neck"]), default=None,
               help="The head's residual block on the fused map (the paper's) or at the neck width; default: the "
