@@ -12,10 +12,11 @@ a held-out set that had no part in the choice, two seeds) and ``anchor_fit`` (th
 by their anchors' fit: in 40 minutes 0.029-0.070 mAP@0.5 above targets of 1 on six held-out sets of the demo
 objects at seed 0; on the user path's scans a tie at seed 0 and 0.086-0.122 above on five sets at seed 1).
 The fourth, ``box_loss`` ``probiou``, is YOLOv8-OBB's: in 40 minutes (seed 0, mean of five held-out sets)
-it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the spread of three seeds. Darknet's burn-in
-ramps the rate as (i / burn_in)^4 over the first iterations -- from scratch and with ~10^4 anchors per
-image, the first SGD steps are otherwise large enough to blow up the batch-norm statistics. Validation and the checkpoints keep the running average of the
-weights (:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
+it scored mAP@0.5 0.451 vs 0.444 for the paper's terms and mAP@0.5:0.95 0.193 vs 0.177, both inside the
+spread of three seeds. Darknet's burn-in ramps the rate as (i / burn_in)^4 over the first iterations --
+from scratch and with ~10^4 anchors per image, the first SGD steps are otherwise large enough to blow up
+the batch-norm statistics. Validation and the checkpoints keep the running average of the weights
+(:mod:`detector.ema`; ``average``). Measured against the alternatives in one CPU budget
 (``bench/ABLATION.md``): SGD beat AdamW, the step schedule beat the cosine, and the average did not lose
 to the latest weights.
 
