@@ -28,7 +28,8 @@ from synthgen.options import SEED
                    "320 and 416 lost in 20 minutes, and 192 in 40 (held-out scene mAP@0.5 0.203 against "
                    "0.212-0.263; bench/ABLATION.md).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
-@click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in).")
+@click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in). 2e-2 trailed on both paths: validation mAP@0.5 "
+                   "0.416 against 0.542 at 1,800 steps on make train's (bench/ABLATION.md).")
 @click.option("--lr-schedule", type=click.Choice(["step", "cosine"]), default="step", show_default=True,
               help="step: --lr for 2/3 of the iterations, then /10 (the paper's); cosine: down to --lr/100. Cosine "
                    "lost: validation mAP@0.5 0.368 against 0.503 after 6,600 steps of 40 minutes (bench/ABLATION.md).")
@@ -43,7 +44,8 @@ from synthgen.options import SEED
               help="Also make every anchor of a label's cell with centred IoU >= this responsible "
                    "(above 1: only the paper's single best anchor). 0.35 gives a label about 7 anchors, 0.5 "
                    "about 4; in 40 minutes 0.35 scored mAP@0.5 0.631-0.661 against 0.569-0.582 on a held-out "
-                   "set that had no part in the choice, two seeds (bench/ABLATION.md).")
+                   "set that had no part in the choice, two seeds; under --anchor-fit 0.25 lost on make train's path "
+                   "(0.609-0.636 against 0.643-0.671, four sets) and tied on the user path (bench/ABLATION.md).")
 @click.option("--box-loss", type=click.Choice(["terms", "probiou"]), default="probiou", show_default=True,
               help="probiou: 1 - ProbIoU of the decoded box and its label (the boxes' Gaussians), as YOLOv8-OBB "
                    "trains; terms: the paper's centre, size and angle terms. In 40 minutes (seed 0) probiou led: held-out "
