@@ -26,7 +26,8 @@ from synthgen.options import SEED
 @click.option("--img", type=int, default=None,
               help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416). For the cpu preset "
                    "320 and 416 lost in 20 minutes, and 192 in 40 (held-out scene mAP@0.5 0.203 against "
-                   "0.212-0.263; bench/ABLATION.md).")
+                   "0.212-0.263); under today's recipe 320 lost in 40 (0.613-0.640 against 0.643-0.671 on four "
+                   "sets of the demo objects; bench/ABLATION.md).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
 @click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in). 2e-2 trailed on both paths: validation mAP@0.5 "
                    "0.416 against 0.542 at 1,800 steps on make train's (bench/ABLATION.md).")
