@@ -29,8 +29,9 @@ from synthgen.options import SEED
                    "0.212-0.263); under today's recipe 320 lost in 40 (0.613-0.640 against 0.643-0.671 on four "
                    "sets of the demo objects; bench/ABLATION.md).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
-@click.option("--lr", type=float, default=1e-2, show_default=True, help="The starting rate (after the burn-in). 2e-2 trailed on both paths: validation mAP@0.5 "
-                   "0.416 against 0.542 at 1,800 steps on make train's (bench/ABLATION.md).")
+@click.option("--lr", type=float, default=1e-2, show_default=True,
+              help="The starting rate (after the burn-in). 2e-2 trailed on both paths: validation mAP@0.5 0.416 "
+                   "against 0.542 at 1,800 steps on make train's (bench/ABLATION.md).")
 @click.option("--lr-schedule", type=click.Choice(["step", "cosine"]), default="step", show_default=True,
               help="step: --lr for 2/3 of the iterations, then /10 (the paper's); cosine: down to --lr/100. Cosine "
                    "lost: validation mAP@0.5 0.368 against 0.503 after 6,600 steps of 40 minutes (bench/ABLATION.md).")
