@@ -42,6 +42,9 @@ ROWS = {  # name: the flags that differ from today's default recipe
     "mosaic": ["--mosaic", "0.5", *ONE_ANCHOR_SET],
     "positive-iou-0.35": ["--no-anchor-fit"],
     "anchor-fit": [],
+    "lr-2e-2": ["--lr", "2e-2"],
+    "positive-iou-0.25": ["--positive-iou", "0.25"],
+    "img320": ["--img", "320"],
 }
 
 
