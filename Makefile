@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation train-data train grasp-eval clean
+.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation train-data train cell-data cell-train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -79,21 +79,37 @@ ABLATION_BUDGET ?= 20m
 bench-ablation: train-data
 	$(BIN)/python -m bench.ablation --data datasets/train --budget $(ABLATION_BUDGET)
 
-## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the trained detector
-## (trained first when runs/train/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never
-## evaluated), then evaluated on seed 0 without and with ZED-like depth noise, without the depth refit of box
-## tops (what the detector alone gives), and with ground-truth perception for comparison.
+## The cell's own detector, trained as the paper trained its own, on its own table: CELL_VIEWS views of the cell's empty
+## table from its camera (`backgrounds capture-sim`, seed 5000, never a trial's or a tuning seed's scene; a table top,
+## light and distractors each, as the trials draw them), then CELL_IMAGES scene-mode images of the demo library standing
+## on those tables and seen from that camera, then `synthgen train` with its defaults. Against `make train`'s checkpoint
+## (demo backgrounds, paste mode, the same budget) it delivered 114 of 120 single objects against 102 and 14 of 20
+## clutter piles against 7 (bench/GRASP.md). Re-running resumes the render and the training.
+CELL_VIEWS ?= 48
+CELL_IMAGES ?= 3000
+cell-data: setup
+	$(BIN)/synthgen meshes demo --if-empty
+	$(BIN)/synthgen backgrounds capture-sim --out backgrounds-cell --n $(CELL_VIEWS) --seed 5000
+	$(BIN)/synthgen render --mode scene --meshes meshes --backgrounds backgrounds-cell --out datasets/cell -n $(CELL_IMAGES) --seed 9 --workers $(WORKERS) --camera zed-vga
+cell-train: cell-data
+	$(BIN)/synthgen train --data datasets/cell --preset cpu --out runs/cell --resume
+
+## Grasp trials in the pybullet UR5 cell on the paper's protocol, perceiving with the cell's detector (trained first
+## by cell-train when runs/cell/best.pt is missing): its score thresholds tuned on seeds 1000-1001 (never evaluated),
+## then evaluated on seed 0 without and with ZED-like depth noise, without the depth refit of box tops (what the
+## detector alone gives), and with ground-truth perception for comparison.
 ## Writes runs/grasp/report.md and trials.csv; re-running resumes. The checkpoint is exported to ONNX first:
 ## on the CPU the cell's detector then runs onnxruntime (raw outputs equal to 5e-7, a quarter less CPU; detector/onnx_model.py).
+CELL_WEIGHTS := runs/cell/best.pt
 grasp-eval: setup
 	$(BIN)/synthgen meshes demo --if-empty
-	@test -f runs/train/best.pt || $(MAKE) train
-	$(BIN)/synthgen export-model runs/train/best.pt --onnx
-	$(BIN)/synthgen grasp tune --weights runs/train/best.pt
-	$(BIN)/synthgen grasp eval --perception detector --depth-noise none
-	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed
-	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed --no-refit
-	$(BIN)/synthgen grasp eval --perception oracle --depth-noise zed
+	@test -f $(CELL_WEIGHTS) || $(MAKE) cell-train
+	$(BIN)/synthgen export-model $(CELL_WEIGHTS) --onnx
+	$(BIN)/synthgen grasp tune --weights $(CELL_WEIGHTS)
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise none --weights $(CELL_WEIGHTS)
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed --weights $(CELL_WEIGHTS)
+	$(BIN)/synthgen grasp eval --perception detector --depth-noise zed --no-refit --weights $(CELL_WEIGHTS)
+	$(BIN)/synthgen grasp eval --perception oracle --depth-noise zed --weights $(CELL_WEIGHTS)
 
 clean:
 	rm -rf runs .pytest_cache
