@@ -79,12 +79,13 @@ ABLATION_BUDGET ?= 20m
 bench-ablation: train-data
 	$(BIN)/python -m bench.ablation --data datasets/train --budget $(ABLATION_BUDGET)
 
-## The cell's own detector, trained as the paper trained its own, on its own table: CELL_VIEWS views of the cell's empty
-## table from its camera (`backgrounds capture-sim`, seed 5000, never a trial's or a tuning seed's scene; a table top,
-## light and distractors each, as the trials draw them), then CELL_IMAGES scene-mode images of the demo library standing
-## on those tables and seen from that camera, then `synthgen train` with its defaults. Against `make train`'s checkpoint
-## (demo backgrounds, paste mode, the same budget) it delivered 114 of 120 single objects against 102 and 14 of 20
-## clutter piles against 7 (bench/GRASP.md). Re-running resumes the render and the training.
+## The cell's own detector, trained as the paper trained its own, on its own table: CELL_VIEWS views of the cell's
+## empty table from its camera (`backgrounds capture-sim`, seed 5000, never a trial's or a tuning seed's scene; a
+## table top, light and distractors each, as the trials draw them), then CELL_IMAGES scene-mode images of the demo
+## library standing on those tables and seen from that camera, then `synthgen train` with its defaults. Against
+## `make train`'s recipe (demo backgrounds, paste mode; both trained in one process for 40 minutes) it delivered 114
+## of 120 single objects against 102 and 14 of 20 clutter piles against 7 (bench/GRASP.md). Re-running resumes the
+## render and the training.
 CELL_VIEWS ?= 48
 CELL_IMAGES ?= 3000
 cell-data: setup
