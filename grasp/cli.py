@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from grasp.camera import DEPTH_NOISE_MODELS
-from grasp.perception import PERCEPTION_MODES
+from grasp.perception import DEFAULT_WEIGHTS, PERCEPTION_MODES
 from synthgen.options import SEED
 
 
@@ -24,7 +24,8 @@ def grasp() -> None:
 @click.option("--quick", is_flag=True, help="A small subset: 3 single picks, one clutter group of 3, one feed of 2.")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--weights", type=click.Path(path_type=Path), default=None,
-              help="Detector checkpoint (default runs/train/best.pt; 'classical' for the OpenCV baseline).")
+              help="Detector checkpoint (default runs/cell/best.pt, `make cell-train`'s; 'classical' for the OpenCV "
+                   "baseline).")
 @click.option("--library", type=click.Path(file_okay=False, path_type=Path), default=Path("meshes"),
               show_default=True, help="Mesh library folder.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/grasp"),
@@ -50,7 +51,7 @@ def eval_command(perception, depth_noise, quick, seed, weights, library, out, no
 
 
 @grasp.command("tune")
-@click.option("--weights", type=click.Path(path_type=Path), default=Path("runs/train/best.pt"), show_default=True,
+@click.option("--weights", type=click.Path(path_type=Path), default=DEFAULT_WEIGHTS, show_default=True,
               help="Detector checkpoint whose score thresholds are chosen.")
 @click.option("--seed", "seeds", type=SEED, multiple=True, help="A tuning seed (repeat; default 1000 and 1001); "
               "`grasp eval` refuses these seeds.")

@@ -16,7 +16,8 @@ from pathlib import Path
 from grasp.camera import DEPTH_NOISE_MODELS
 from grasp.cell import Cell
 from grasp.feed import feed_plan, run_feed
-from grasp.perception import PERCEPTION_MODES, DetectorPerception, OraclePerception, detection_threads
+from grasp.perception import (DEFAULT_WEIGHTS, PERCEPTION_MODES, DetectorPerception, OraclePerception,
+                              detection_threads)
 from grasp.report import write_failure_strip, write_report
 from grasp.scenery import Scenery
 from grasp.trials import (Recorder, check_layout, clutter_seed, protocol_objects, protocol_plan, run_clutter, run_single,
@@ -28,7 +29,6 @@ from synthgen.progress import progress
 
 PROTOCOL_VERSION = 5  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
 #                       5: feed looks that move nothing are no attempts, feed takes fresh faces first
-DEFAULT_WEIGHTS = Path("runs/train/best.pt")
 
 
 def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | Path | None = None,
@@ -82,7 +82,7 @@ def eval_(library: str | Path = "meshes", out: str | Path = "runs/grasp", percep
             if str(weights) == "classical":
                 key["weights"], conf = "classical", None
             elif not weights.is_file():
-                raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make train` "
+                raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make cell-train` "
                                 f"or run with --perception oracle")
             else:
                 tuned = load_tuning(Path(tuning) if tuning is not None else Path(out) / "tuning.json", weights, seed,

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from contextlib import nullcontext
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -38,6 +39,9 @@ from synthgen.geometry import (conic_to_ellipse, ellipse_to_polygon, median_rbox
                                project_circle, project_points, rbox_to_polygon)
 
 PERCEPTION_MODES = ("detector", "oracle")
+#: The detector the cell perceives with unless told: `make cell-train`'s, trained on views of the cell's own
+#: table (bench/GRASP.md: 114 of 120 single picks against 102 for one trained on the demo backgrounds).
+DEFAULT_WEIGHTS = Path("runs/cell/best.pt")
 N_FRAMES = 10
 MIN_VISIBLE = 0.5
 COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame

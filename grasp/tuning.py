@@ -70,7 +70,7 @@ def tune(weights: str | Path, library: str | Path = "meshes", out: str | Path = 
 
     weights = Path(weights)
     if not weights.is_file():
-        raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make train`")
+        raise UserError(f"--weights {weights}: no detector checkpoint there; train one with `make cell-train`")
     if not seeds:
         raise UserError("--seed: give at least one tuning seed")
     scenery = Scenery.make(backgrounds)
