@@ -27,8 +27,9 @@ from synthgen import atomic
 from synthgen.errors import UserError
 from synthgen.progress import progress
 
-PROTOCOL_VERSION = 5  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
-#                       5: feed looks that move nothing are no attempts, feed takes fresh faces first
+PROTOCOL_VERSION = 6  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
+#                       5: feed looks that move nothing are no attempts, feed takes fresh faces first;
+#                       6: off-centre box grasps, blocked grasps not tried, spilled detections refit
 
 
 def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | Path | None = None,

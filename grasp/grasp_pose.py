@@ -14,11 +14,13 @@
 3. What lies around the face comes from the depth itself (:class:`HeightMap`): every point the camera
    sees, less the face's own object. That covers neighbours that touch it, boxes it stands on, boxes
    leaning on it, distractors and anything the detector missed.
-4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face); cylinders
-   try twelve yaws. For each, the fingertips go half the way down from the top to what lies under the
-   finger pads (:func:`grasp_room`: the table, or the lower box of a stack), and the candidate is
-   scored by the free space around its pads, palm and wrist, then by how far the arm has to turn from
-   its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are dropped.
+4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face), at the centre or
+   off it along the long side (:func:`grasp_offsets`); cylinders try twelve yaws through the axis. For
+   each, the fingertips go half the way down from the top to what lies under the finger pads
+   (:func:`grasp_room`: the table, or the lower box of a stack), and the candidate is scored by the free
+   space around its pads, palm and wrist (clear or not), then by nearness to the centre, then by how far the
+   arm has to turn from its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are
+   dropped, and a face whose best reachable candidate would hit something is not grasped at all.
 """
 
 from __future__ import annotations
@@ -46,10 +48,14 @@ MIN_GRIP = 0.015          # m of the object's height the pads must hold
 OWN_MARGIN = 0.006        # m: depth points this close outside a face's outline are its own object's walls
 CYLINDER_YAWS = 12
 WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
+MAX_OFFSET_SHARE = 0.4    # a box may be grasped off-centre by up to this share of its half-length ...
+OFFSET_STEPS = 2          # ... tried in this many steps to each side
 PLANE_TOLERANCE = 0.006   # m: a pixel is on the top plane when its deprojected height is this close to it
 MIN_PLANE_PIXELS = 40     # fewer top-plane pixels than this: keep the detector's outline
+WALL_BAND_PX = 7          # on-plane strips thinner than this are a taller neighbour's wall crossing the plane
 MAX_REFIT_GROWTH = 4.0    # a refit face larger than this times the detected one leaked: keep the detection
-MIN_REFIT_SHARE = 0.5     # ... one smaller than this share of it is a fragment between holes (a glossy top)
+MIN_REFIT_SHARE = 0.5     # ... one smaller than this share of it is a fragment between holes (a glossy top),
+MIN_SPILL_SHARE = 0.5     # unless this share of the rest of the detected face is other surfaces (it spilled over)
 MIN_TOP_HEIGHT = 0.01     # m: a "face" this close to the table is the table, not an object
 MIN_TOP_TILT_DEG = 4.0    # a fitted top plane tilted less is level, up to depth noise
 MAX_TOP_TILT_DEG = 30.0   # ... and one tilted further is not one plane: keep the level one
@@ -81,7 +87,7 @@ class GraspPlan:
     T_world_tcp: np.ndarray       # at the grasp
     pre_height: float             # TCP z at the pre-grasp
     lift_height: float            # TCP z after the lift
-    clearance: float              # m of free space around the pads (-1: a pad overlaps a neighbour)
+    clearance: float              # m of free space around the pads, palm and wrist (>= 0: see plan_grasp)
     q_pre: np.ndarray
     q_grasp: np.ndarray
     q_lift: np.ndarray
@@ -152,14 +158,18 @@ def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: floa
     What: the per-pixel median depth of the frames (``median_m``, :func:`median_depth`) is deprojected; a plane
     is fitted to the points of the seen face (:func:`top_plane_normal`: level for a box on the table, tilted for
     one leaning on a neighbour); the pixels within ``PLANE_TOLERANCE`` of it and connected to the centre pixel
-    are the top face; their rays cut that plane, and the minimum-area rectangle of those points seen from above
-    (grown by one pixel's footprint, as pixel centres stop half a pixel short of each edge) is the face.
+    are the top face, once strips thinner than ``WALL_BAND_PX`` are opened away (where a taller neighbour's
+    wall crosses the plane's height, that band would join the neighbour's footprint to the face); their rays
+    cut that plane, and the minimum-area rectangle of those points seen from above (grown by one pixel's
+    footprint, as pixel centres stop half a pixel short of each edge) is the face.
     Why: the detector's rectangle angle is off by 13-21 degrees on average and its box may cover only
     part of a large face; a wrong yaw or size makes the fingers close on a corner or miss. The depth
     shows the flat top whole, as a real pipeline would segment it. ``None`` (keep the detection)
     when fewer than ``MIN_PLANE_PIXELS`` are found, when the segment is ``MAX_REFIT_GROWTH`` times the
     detected face (it leaked into something of the same height), or less than ``MIN_REFIT_SHARE`` of it
-    (a fragment between the holes of a glossy top).
+    while the rest of the detected face is mostly holes or more of the plane (a fragment between the holes
+    of a glossy top). A small segment is kept when the rest is mostly other surfaces: the detection spilled
+    over a side face or a neighbour (a box standing on edge, its narrow top boxed together with its side).
     """
     H, W = median_m.shape
     v, u = np.nonzero(np.isfinite(median_m))
@@ -174,13 +184,17 @@ def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: floa
     on_plane = np.zeros((H, W), np.uint8)
     keep = np.abs((pts - centre_world) @ normal) < PLANE_TOLERANCE
     on_plane[v[keep], u[keep]] = 1
+    other_surface = np.isfinite(median_m)
+    other_surface[v[keep], u[keep]] = False
     on_plane = cv2.morphologyEx(on_plane, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))  # bridge noise pinholes
+    on_plane = cv2.morphologyEx(on_plane, cv2.MORPH_OPEN, np.ones((WALL_BAND_PX, WALL_BAND_PX), np.uint8))
     _, labels = cv2.connectedComponents(on_plane, connectivity=8)
     near = labels[_disk_mask((H, W), seen.rbox[:2], max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2))]
     near = near[near > 0]
     if near.size == 0:
         return None
-    vs, us = np.nonzero(labels == np.bincount(near).argmax())
+    segment = labels == np.bincount(near).argmax()
+    vs, us = np.nonzero(segment)
     if len(us) < MIN_PLANE_PIXELS:
         return None
     pts_xy = ray_plane_points(camera.K, camera.T_world_cam, np.stack([us, vs], 1).astype(np.float64), plane_z,
@@ -189,8 +203,14 @@ def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: floa
     pixel_m = np.sqrt(polygon_area(detected_xy) / max(1.0, polygon_area(face_polygon_px(seen))))
     rbox = np.array([cx, cy, w + pixel_m, h + pixel_m, angle], float)
     detected_area = polygon_area(detected_xy)
-    if not MIN_REFIT_SHARE * detected_area <= rbox[2] * rbox[3] <= MAX_REFIT_GROWTH * detected_area:
+    if rbox[2] * rbox[3] > MAX_REFIT_GROWTH * detected_area:
         return None
+    if rbox[2] * rbox[3] < MIN_REFIT_SHARE * detected_area:
+        inside = np.zeros((H, W), np.uint8)
+        cv2.fillPoly(inside, [np.round(face_polygon_px(seen) * 4).astype(np.int32)], 1, shift=2)
+        rest = (inside > 0) & ~segment
+        if np.count_nonzero(rest & other_surface) < MIN_SPILL_SHARE * np.count_nonzero(rest):
+            return None
     return rbox_to_polygon(rbox)
 
 
@@ -283,8 +303,10 @@ def _part_distance(pts_ab: np.ndarray, centre_ab, half_ab) -> np.ndarray:
     return np.max(d, axis=1)
 
 
-def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, opening: float) -> tuple[float, float]:
-    """(fingertip height, clearance) of a top-down grasp of ``face`` closing along ``yaw``.
+def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, opening: float,
+               offset: float = 0.0) -> tuple[float, float]:
+    """(fingertip height, clearance) of a top-down grasp of ``face`` closing along ``yaw``, its centre
+    ``offset`` m from the face's centre across the closing direction (along a box's long side).
 
     The tips go ``DEPTH_FRACTION`` of the way down from the top to whatever lies under the finger pads
     (the table, the box a box stands on, a neighbour's top), stopping 5 mm above it and no closer than
@@ -294,9 +316,9 @@ def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, open
     """
     g = cell.gripper
     width, thick, length = g.pad_size
-    c = face.centre_world[:2]
     along = np.array([np.cos(yaw), np.sin(yaw)])      # the closing direction
     across = np.array([-along[1], along[0]])
+    c = face.centre_world[:2] + offset * across
     rel = obstacles[:, :2] - c
     ab = np.stack([rel @ along, rel @ across], axis=1)
     z = obstacles[:, 2]
@@ -319,8 +341,29 @@ def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, open
     return tip_z, free
 
 
+def grasp_offsets(face: Face3D, pad_width: float) -> list[float]:
+    """Where along a box's long side the fingers may close (m from the centre), nearest the centre first.
+
+    Why: a palm 17 cm long over a box that stands beside a taller neighbour may clear it only off-centre; the
+    pads stay on the face and within ``MAX_OFFSET_SHARE`` of its half-length of the centre, so the grip's
+    torque about the pads stays small. A cylinder is grasped through its axis only.
+    """
+    if face.seen.shape == "ellipse":
+        return [0.0]
+    reach = min(MAX_OFFSET_SHARE * face.length / 2, face.length / 2 - pad_width / 2)
+    steps = [k * reach / OFFSET_STEPS for k in range(1, OFFSET_STEPS + 1)] if reach > 0 else []
+    return [0.0] + [s * d for d in steps for s in (1, -1)]
+
+
 def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
-    """The best reachable top-down grasp of ``face`` among what ``heights`` shows around it; or "unreachable"."""
+    """The best reachable top-down grasp of ``face`` among what ``heights`` shows around it; "unreachable" when
+    none has IK solutions the gripper spans, "blocked" when each one that has would hit a neighbour.
+
+    Candidates (yaw, offset) are ranked clear ones first (``MIN_CLEARANCE``), then by nearness to the face
+    centre (off-centre only when no grasp through the centre is clear: the grip holds best there), then by
+    clearance (up to ``ENOUGH_CLEARANCE``), then by how far the arm turns from its rest posture; IK is solved
+    best-ranked first, and the first rank with a solution is the plan.
+    """
     g = cell.gripper
     if face.width > g.stroke - 0.01:
         return "unreachable"  # wider than the gripper opens
@@ -333,22 +376,29 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
     else:
         turns = 4 if face.length - face.width < 0.05 * face.length else 2
         yaws = [face.short_axis_yaw + k * 2 * np.pi / turns for k in range(turns)]
-    best, best_key = None, None
-    for yaw in yaws:
-        tip_z, free = grasp_room(cell, face, obstacles, yaw, opening)
-        lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
-        T = top_down_tcp(np.array([*face.centre_world[:2], tip_z]), yaw)
-        q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
-        q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
-        q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)
-        if q_lift is None:
-            continue
-        key = (min(free, ENOUGH_CLEARANCE), -float(np.sum(np.abs(q_pre - HOME_Q))))
-        if best_key is None or key > best_key:
-            best_key = key
-            best = GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
-                             q_pre, q_grasp, q_lift)
-    return best if best is not None else "unreachable"
+    candidates = {}
+    for offset in grasp_offsets(face, g.pad_size[0]):
+        for yaw in yaws:
+            tip_z, free = grasp_room(cell, face, obstacles, yaw, opening, offset)
+            rank = (free >= MIN_CLEARANCE, -abs(offset), min(free, ENOUGH_CLEARANCE))
+            candidates.setdefault(rank, []).append((yaw, offset, tip_z, free))
+    for rank in sorted(candidates, reverse=True):
+        solved = []
+        for yaw, offset, tip_z, free in candidates[rank]:
+            lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
+            centre = face.centre_world[:2] + offset * np.array([-np.sin(yaw), np.cos(yaw)])
+            T = top_down_tcp(np.array([*centre, tip_z]), yaw)
+            q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
+            q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
+            q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)
+            if q_lift is not None:
+                solved.append((float(np.sum(np.abs(q_pre - HOME_Q))),
+                               GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
+                                         q_pre, q_grasp, q_lift)))
+        if solved:
+            plan = min(solved, key=lambda s: s[0])[1]
+            return plan if plan.clearance >= 0 else "blocked"
+    return "unreachable"
 
 
 def _at(T: np.ndarray, z: float) -> np.ndarray:

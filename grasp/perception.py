@@ -10,8 +10,10 @@ control failures:
 * ``detector`` -- the trained network, ``detector.load(W).detect(image_bgr, conf=...)`` with a score
   threshold per shape, chosen by ``synthgen grasp tune`` on tuning seeds that the evaluation never uses
   (:mod:`grasp.tuning`); a face must still be found in half the frames and have its top above the
-  table in depth (:func:`grasp.grasp_pose.locate_face`). The ``classical`` OpenCV baseline keeps its own
-  threshold (its score is a fit quality).
+  table in depth (:func:`grasp.grasp_pose.locate_face`). Faces found below the thresholds, down to
+  ``GUESS_CONF``, are kept as guesses: a still look grasps the best of them when no confident face can be
+  grasped (nothing seen, or every seen face blocked by a neighbour the detector missed). The ``classical``
+  OpenCV baseline keeps its own threshold (its score is a fit quality) and makes no guesses.
 
 Both take ``refit``: whether a box's top face is refit from depth (:func:`grasp.grasp_pose.refit_top_face`)
 or kept as perceived -- the report sets detector mode with and without it beside the oracle.
@@ -49,6 +51,10 @@ COLOUR_NOISE_SIGMA = 2.0  # grey levels, per pixel and frame
 #: cores a 672x376 frame of the cpu preset took 50 ms on one thread but 0.6-1.2 s on two (machine load 7;
 #: measured once on 2026-12-15 on the 2-core dev machine, not a bench figure).
 DETECT_THREADS = 1
+#: The score down to which a still look keeps its detector's faces as guesses: taken, best score first, only when
+#: no face above the tuned thresholds can be grasped (:func:`grasp.trials.attempt_pick`). A design constant, not
+#: tuned: a guess must still be found in half of the look's 10 frames.
+GUESS_CONF = 0.05
 
 
 @dataclass(frozen=True)
@@ -143,9 +149,15 @@ class OraclePerception:
     def __init__(self, refit: bool = True):
         self.refit = refit
 
-    def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
+    def detections(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         labels = list(oracle_labels(cell, stream.truth).values())
         return [labels for _ in stream.depth_m]
+
+    def confident(self, label: Label) -> bool:
+        return True
+
+    def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
+        return self.detections(cell, stream)
 
 
 def detection_threads(perception: str):
@@ -171,13 +183,19 @@ class DetectorPerception:
         self.conf = None if str(weights) == "classical" else dict(conf)
         self.refit = refit
 
-    def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
-        if self.conf is None:
-            found = [self.model.detect(bgr) for bgr in stream.colour_bgr]
-        else:
-            found = [[d for d in self.model.detect(bgr, conf=min(self.conf.values())) if d.score >= self.conf[d.shape]]
-                     for bgr in stream.colour_bgr]
+    def detections(self, cell: Cell, stream: Stream) -> list[list[Label]]:
+        """Per frame, every detection down to ``GUESS_CONF`` (the classical baseline: its own threshold)."""
+        found = [self.model.detect(bgr) if self.conf is None else
+                 self.model.detect(bgr, conf=min(GUESS_CONF, *self.conf.values())) for bgr in stream.colour_bgr]
         return [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in dets] for dets in found]
+
+    def confident(self, label: Label) -> bool:
+        """At or above its shape's tuned threshold."""
+        return self.conf is None or label.score >= self.conf[label.shape]
+
+    def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
+        """Per frame, the confident detections."""
+        return [[d for d in dets if self.confident(d)] for dets in self.detections(cell, stream)]
 
 
 def group_detections(per_frame: list[list[Label]], min_frames: int | None = None) -> list[Seen]:

@@ -12,11 +12,12 @@ Protocol (the paper's):
 Every trial stands in the realistic cell of its scenery (:mod:`grasp.scenery`): a captured or procedural
 table top, 1-3 distractors, its own light.
 
-An attempt fails as *not detected* (nothing seen), *unreachable* (no IK solution for the grasp, or a
-face wider than the gripper opens), *collision* (the arm or gripper touched the table, a distractor or an
-object other than the target; or the carried object struck one on its way -- not while it is lifted
-straight out of a pile, sliding along the neighbours it stood against), *slipped* (not held at the handover though the grasp pose was right) or
-*pose error* (not held, and the estimated grasp pose was off by more than ``POSE_TOLERANCE_M`` /
+An attempt fails as *not detected* (nothing seen), *unreachable* (no IK solution for the grasp, a
+face wider than the gripper opens, or each grasp would hit a neighbour: the arm does not move),
+*collision* (the arm or gripper touched the table, a distractor or an object other than the target; or
+the carried object struck one on its way -- not while it is lifted straight out of a pile, sliding along
+the neighbours it stood against), *slipped* (not held at the handover though the grasp pose was right)
+or *pose error* (not held, and the estimated grasp pose was off by more than ``POSE_TOLERANCE_M`` /
 ``YAW_TOLERANCE_DEG``, or no depth was found on any seen face).
 
 Every trial builds its world afresh from its own generator alone (single: ``[seed, object, placement]``;
@@ -380,32 +381,54 @@ def clearable(cell: Cell, uids: list[int]) -> bool:
 
 @dataclass(frozen=True)
 class Look:
-    """What one look gives the planner: a colour frame (for the failure strip), the faces seen, and the
-    depth frames they are located in."""
+    """What one look gives the planner: a colour frame (for the failure strip), the faces seen, the depth
+    frames they are located in, and the faces found only below the detector's thresholds (guesses)."""
 
     colour_bgr: np.ndarray
     seen: list[Seen]
     depth_m: tuple[np.ndarray, ...]
+    guesses: list[Seen] = field(default_factory=list)
+
+
+def _same_place(a: Seen, b: Seen) -> bool:
+    """One face twice: the same shape, centres within half the smaller side (as frames are grouped)."""
+    return a.shape == b.shape and np.hypot(*(a.rbox[:2] - b.rbox[:2])) < 0.5 * min(a.rbox[3], b.rbox[3])
 
 
 def still_look(cell: Cell, perception, depth_noise: str, rng: np.random.Generator) -> Look:
-    """The paper's look at a still scene: one view through the sensor 10 times, detections grouped by face."""
+    """The paper's look at a still scene: one view through the sensor 10 times, detections grouped by face;
+    the faces found at lower scores only are the look's guesses (:data:`grasp.perception.GUESS_CONF`)."""
     stream = capture_stream(cell, depth_noise, rng, colour_frames=perception.colour_frames)
-    return Look(stream.colour_bgr[0], group_detections(perception.detect_stream(cell, stream)), stream.depth_m)
+    frames = perception.detections(cell, stream)
+    seen = group_detections([[d for d in dets if perception.confident(d)] for dets in frames])
+    guesses = [g for g in group_detections(frames) if not any(_same_place(g, s) for s in seen)]
+    return Look(stream.colour_bgr[0], seen, stream.depth_m, guesses)
+
+
+def plans_of(cell: Cell, seen: list[Seen], look: Look, median_m: np.ndarray, refit: bool) -> tuple[list, list]:
+    """(faces located in depth, their grasp plans or the reasons they have none) of the ``seen`` faces."""
+    faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, median_m, refit) for s in seen)
+                            if f is not None])
+    heights = HeightMap.from_depth(cell.camera, median_m)
+    return faces, [plan_grasp(cell, f, heights) for f in faces]
 
 
 def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Generator, recorder: Recorder,
                  protocol: str, group: int, group_kind: str, attempt: int,
                  failed_xy: list[np.ndarray] = (), look: Look | None = None) -> Attempt:
     """Look (or take ``look``, made by the caller), choose a face (:func:`choose_plan`), grasp it and carry it
-    to the handover pose."""
+    to the handover pose. When no confident face has a grasp, the look's best guess that has one is taken (its
+    row's detail says so): a can the detector scored just under its threshold, or the neighbour it missed
+    that blocks the faces it saw."""
     wall0, steps0 = time.perf_counter(), cell.steps
     nan = float("nan")
     recorder.start(attempt)
-    plan, target, errors, n_seen = None, "", (nan, nan), 0
+    plan, target, errors, n_seen, guessed = None, "", (nan, nan), 0, False
 
     def row(success: bool, reason: str, detail: str = "") -> Attempt:
         xy = plan.face.centre_world[:2] if plan is not None else (nan, nan)
+        if guessed:
+            detail = "; ".join(filter(None, [detail, f"a guess, score {plan.face.seen.score:.2f}"]))
         return Attempt(protocol, group, group_kind, attempt, target, success, reason, detail, errors[0], errors[1],
                        float(xy[0]), float(xy[1]), n_seen, (cell.steps - steps0) * cell.time_step,
                        time.perf_counter() - wall0)
@@ -414,17 +437,22 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     seen = look.seen
     n_seen = len(seen)
     recorder.top(look.colour_bgr, seen)
-    if not seen:
-        return row(False, "not detected")
-    median_m = median_depth(look.depth_m)  # once for every face and the height map
-    faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, median_m, perception.refit)
-                                        for s in seen) if f is not None])
-    if not faces:
-        return row(False, "pose error", "no valid depth on any seen face")
-    heights = HeightMap.from_depth(cell.camera, median_m)
-    plans = [p for p in (plan_grasp(cell, f, heights) for f in faces) if not isinstance(p, str)]
+    median_m = median_depth(look.depth_m) if seen or look.guesses else None  # once for all faces and the heights
+    faces, planned = plans_of(cell, seen, look, median_m, perception.refit) if seen else ([], [])
+    plans = [p for p in planned if not isinstance(p, str)]
+    if not plans and look.guesses:  # nothing confident to grasp: the best guess that has a grasp, if any
+        guess_plans = [p for p in plans_of(cell, look.guesses, look, median_m, perception.refit)[1]
+                       if not isinstance(p, str)]
+        if guess_plans:  # a spot not failed at first, then the detector's best score
+            plans = [max(guess_plans, key=lambda p: (choose_key(p, list(failed_xy))[0], p.face.seen.score))]
+            guessed = True
     if not plans:
-        return row(False, "unreachable", "no face has a grasp with IK solutions that the gripper spans")
+        if not seen:
+            return row(False, "not detected")
+        if not faces:
+            return row(False, "pose error", "no valid depth on any seen face")
+        return row(False, "unreachable", "every seen face's grasp would hit a neighbour or hold too little of it"
+                   if "blocked" in planned else "no face has a grasp with IK solutions that the gripper spans")
     plan = choose_plan(plans, list(failed_xy))
     uid = _aimed_at(cell, plan)
     target = cell.placed[uid].obj.name if uid is not None else ""

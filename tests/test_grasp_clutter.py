@@ -5,16 +5,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import HeightMap, grasp_room, locate_face, median_depth, plan_grasp
-from grasp.perception import OraclePerception, Seen, capture_stream, oracle_labels
+from grasp.grasp_pose import (MIN_CLEARANCE, MIN_REFIT_SHARE, HeightMap, grasp_room, locate_face, median_depth,
+                              plan_grasp)
+from grasp.perception import Label, OraclePerception, Seen, capture_stream, oracle_labels
 from grasp.scenery import Scenery, distractor_meshes
-from grasp.trials import Recorder, attempt_pick, populate
+from grasp.trials import Recorder, attempt_pick, populate, still_look
 from synthgen.dataset.backgrounds import BackgroundSet
+from synthgen.geometry import polygon_to_rbox, project_points, rbox_to_polygon
 from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
 
 REAL_BACKGROUNDS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "backgrounds-real"
@@ -68,9 +71,12 @@ def test_planner_keeps_the_fingers_off_a_touching_taller_neighbour(cell):
     heights = HeightMap.from_depth(cell.camera, median_m)
     face = {u: locate_face(cell.camera, Seen(lab.shape, lab.rbox, 1.0, 10), stream.depth_m, median_m)
             for u, lab in labels.items()}
+    # The low box's top is refit as itself: the tall box's wall, crossing its height in a thin band, is not part of it.
+    assert abs(face[a].width - 0.07) < 4e-3 and abs(face[a].length - 0.15) < 6e-3
     # Closing across the low box puts a finger on the tall box's side: nowhere to go.
     for yaw in (face[a].short_axis_yaw, face[a].short_axis_yaw + np.pi):
         assert grasp_room(cell, face[a], heights.around(face[a]), yaw, face[a].width + 0.04)[1] < 0
+    assert plan_grasp(cell, face[a], heights) == "blocked"  # off-centre too: the neighbour runs its whole length
     # The tall box's finger on the low side stops above the low box's top, and still holds 2.5 cm of it.
     plan = plan_grasp(cell, face[b], heights)
     assert not isinstance(plan, str) and plan.clearance >= 0
@@ -157,3 +163,81 @@ def test_a_leaning_box_top_is_refit_on_its_tilted_plane(cell):
     assert abs(face.width - 0.07) < 5e-3 and abs(face.length - 0.15 * np.cos(np.radians(18))) < 8e-3
     top = cell.object_pose(uid)[:3, :3] @ [0, 0, 0.05] + cell.object_pose(uid)[:3, 3]
     assert np.linalg.norm(face.centre_world[:2] - top[:2]) < 4e-3
+
+
+def test_a_box_beside_a_tall_neighbour_near_one_end_is_grasped_off_centre(cell):
+    # A box 16 cm long; a cylinder too wide to grasp stands beside its long side, 10 cm from its centre. The
+    # palm (17 cm along the closing direction) over the box's centre would hit the cylinder; 4 cm off-centre,
+    # away from it, it clears, and the box is delivered.
+    box = cl.primitive_object("box", "box", (0.16, 0.07, 0.06), (50, 60, 200))
+    drum = cl.primitive_object("drum", "cylinder", (0.075, 0.20), (200, 60, 40))
+    cell.reset()
+    b = _place(cell, box, (0.50, 0.0))
+    _place(cell, drum, (0.60, 0.115))
+    cell.settle(0.3)
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    median_m = median_depth(stream.depth_m)
+    heights = HeightMap.from_depth(cell.camera, median_m)
+    label = oracle_labels(cell, stream.truth)[b]
+    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), stream.depth_m, median_m)
+    centred = grasp_room(cell, face, heights.around(face), face.short_axis_yaw, face.width + 0.04)[1]
+    assert centred < 0
+    plan = plan_grasp(cell, face, heights)
+    assert not isinstance(plan, str) and plan.clearance >= MIN_CLEARANCE
+    offset = plan.T_world_tcp[:2, 3] - face.centre_world[:2]
+    assert offset[0] < -0.015 and abs(offset[1]) < 3e-3  # along the long side, away from the cylinder
+    picked = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(1), Recorder(None), "clutter", 0,
+                          "box", 0)
+    assert picked.success and picked.object == "box", picked
+
+
+def test_a_detection_spilling_over_a_side_face_is_refit_to_the_narrow_top(cell):
+    # A box standing on its long narrow side: its top is 5 cm x 16 cm, 12 cm above the table. A detection that
+    # boxes the top together with the side face below it and the table behind is over twice the top; the depth
+    # shows the top whole and the side at other heights, so the refit is the top, not a fragment to discard.
+    slab = cl.primitive_object("slab", "box", (0.16, 0.05, 0.12), (200, 160, 40))
+    cell.reset()
+    _place(cell, slab, (0.50, 0.0), yaw=np.pi / 2)  # its long side faces the camera
+    cell.settle(0.3)
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    median_m = median_depth(stream.depth_m)
+    (label,) = oracle_labels(cell, stream.truth).values()
+    to_camera = project_points(cell.camera.K, np.linalg.inv(cell.camera.T_world_cam),
+                               np.array([[0.50, 0.0, 0.12], [0.50, 0.0, 0.0]]))
+    down = to_camera[1] - to_camera[0]  # image direction from the top down its side face
+    spilled = np.vstack([rbox_to_polygon(label.rbox) + f * down for f in (0.7, -0.7)])  # the side, the table behind
+    rbox = polygon_to_rbox(cv2.convexHull(spilled.astype(np.float32))[:, 0].astype(np.float64))
+    seen = Seen("rectangle", rbox, 1.0, 10)
+    kept = locate_face(cell.camera, seen, stream.depth_m, median_m, refit=False)
+    assert kept.width * kept.length > 1.05 * 0.05 * 0.16 / MIN_REFIT_SHARE  # the detection: over twice the top
+    face = locate_face(cell.camera, seen, stream.depth_m, median_m)
+    assert abs(face.width - 0.05) < 5e-3 and abs(face.length - 0.16) < 8e-3
+    assert np.linalg.norm(face.centre_world - [0.50, 0.0, 0.12]) < 4e-3
+
+
+class _ScoredOracle(OraclePerception):
+    """The oracle's faces with a detector's kind of score: boxes confident (0.9), cans under the threshold (0.3)."""
+
+    name = "scored-oracle"
+
+    def detections(self, cell, stream):
+        return [[Label(lab.shape, lab.rbox, 0.9 if lab.shape == "rectangle" else 0.3) for lab in labels]
+                for labels in super().detections(cell, stream)]
+
+    def confident(self, label):
+        return label.score >= 0.5
+
+
+def test_a_face_under_the_threshold_is_grasped_only_when_no_confident_one_can_be(cell, objects):
+    cell.reset()
+    can = _place(cell, objects[0], (0.45, 0.12))
+    box = _place(cell, objects[3], (0.55, -0.10))
+    cell.settle(0.3)
+    perception = _ScoredOracle()
+    look = still_look(cell, perception, "none", np.random.default_rng(0))
+    assert [s.shape for s in look.seen] == ["rectangle"] and [g.shape for g in look.guesses] == ["ellipse"]
+    first = attempt_pick(cell, perception, "none", np.random.default_rng(1), Recorder(None), "clutter", 0, "mixed", 0)
+    assert first.success and first.object == "small" and "guess" not in first.detail, first
+    assert box not in cell.placed and can in cell.placed
+    second = attempt_pick(cell, perception, "none", np.random.default_rng(2), Recorder(None), "clutter", 0, "mixed", 1)
+    assert second.success and second.object == "can" and "a guess, score 0.30" in second.detail, second
