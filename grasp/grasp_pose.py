@@ -20,7 +20,8 @@
    (:func:`grasp_room`: the table, or the lower box of a stack), and the candidate is scored by the free
    space around its pads, palm and wrist (clear or not), then by nearness to the centre, then by how far the
    arm has to turn from its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are
-   dropped, and a face whose best reachable candidate would hit something is not grasped at all.
+   dropped, and so are those whose wrist links would hit something at the grasp (:func:`arm_clearance`): a
+   face with no candidate left is not grasped at all.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from grasp import ur5
 from grasp.cell import HOME_Q, Cell, top_down_tcp
 from grasp.perception import Seen, face_polygon_px
 from synthgen.geometry import (deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points,
@@ -48,6 +50,7 @@ MIN_GRIP = 0.015          # m of the object's height the pads must hold
 OWN_MARGIN = 0.006        # m: depth points this close outside a face's outline are its own object's walls
 CYLINDER_YAWS = 12
 WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
+ARM_LINKS = (3, 4, 5)     # the wrist links (link4-link6, 0-based) checked against what the depth shows
 MAX_OFFSET_SHARE = 0.4    # a box may be grasped off-centre by up to this share of its half-length ...
 OFFSET_STEPS = 2          # ... tried in this many steps to each side
 PLANE_TOLERANCE = 0.006   # m: a pixel is on the top plane when its deprojected height is this close to it
@@ -362,7 +365,8 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
     Candidates (yaw, offset) are ranked clear ones first (``MIN_CLEARANCE``), then by nearness to the face
     centre (off-centre only when no grasp through the centre is clear: the grip holds best there), then by
     clearance (up to ``ENOUGH_CLEARANCE``), then by how far the arm turns from its rest posture; IK is solved
-    best-ranked first, and the first rank with a solution is the plan.
+    best-ranked first, a solution whose pads, palm or wrist links (:func:`arm_clearance`) would hit something
+    is dropped, and the first rank with a solution left is the plan.
     """
     g = cell.gripper
     if face.width > g.stroke - 0.01:
@@ -382,6 +386,7 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
             tip_z, free = grasp_room(cell, face, obstacles, yaw, opening, offset)
             rank = (free >= MIN_CLEARANCE, -abs(offset), min(free, ENOUGH_CLEARANCE))
             candidates.setdefault(rank, []).append((yaw, offset, tip_z, free))
+    blocked = False
     for rank in sorted(candidates, reverse=True):
         solved = []
         for yaw, offset, tip_z, free in candidates[rank]:
@@ -391,14 +396,31 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
             q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
             q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
             q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)
-            if q_lift is not None:
-                solved.append((float(np.sum(np.abs(q_pre - HOME_Q))),
-                               GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
-                                         q_pre, q_grasp, q_lift)))
+            if q_lift is None:
+                continue
+            free = min(free, arm_clearance(q_grasp, obstacles))
+            if free < 0:
+                blocked = True
+                continue
+            solved.append((float(np.sum(np.abs(q_pre - HOME_Q))),
+                           GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
+                                     q_pre, q_grasp, q_lift)))
         if solved:
-            plan = min(solved, key=lambda s: s[0])[1]
-            return plan if plan.clearance >= 0 else "blocked"
-    return "unreachable"
+            return min(solved, key=lambda s: s[0])[1]
+    return "blocked" if blocked else "unreachable"
+
+
+def arm_clearance(q: np.ndarray, obstacles: np.ndarray) -> float:
+    """The smallest distance (m) from the wrist links' cylinders (``ARM_LINKS``) at joint angles ``q`` to the
+    obstacle points; negative: a point lies inside one. Why: beside a tall neighbour the wrist comes down to the
+    height of its top, an arm's length from the gripper's own footprint."""
+    free = np.inf
+    for p0, p1, radius in ur5.link_capsules(q, ARM_LINKS):
+        d = p1 - p0
+        t = np.clip((obstacles - p0) @ d / (d @ d), 0.0, 1.0)
+        if len(obstacles):
+            free = min(free, float(np.min(np.linalg.norm(obstacles - (p0 + t[:, None] * d), axis=1))) - radius)
+    return free
 
 
 def _at(T: np.ndarray, z: float) -> np.ndarray:

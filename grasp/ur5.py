@@ -68,6 +68,23 @@ def joint_origins(q: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def link_capsules(q: np.ndarray, links=range(6)) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The collision cylinders of ``links`` (0-based: 3 is link4, wrist 1) at joint angles ``q``, each as a
+    capsule (start (3,), end (3,), radius) in the base frame: the URDF's shapes (:func:`_link_cylinders`), with
+    their ends rounded. Link ``i + 1`` has the frame of DH row ``i`` before its offsets: rows ``0..i-1``, then
+    ``Rz(q_i)``."""
+    out, T = [], np.eye(4)
+    for i in range(max(links) + 1):
+        frame = T @ dh_transform(q[i], 0.0, 0.0, 0.0)
+        if i in links:
+            for c in _link_cylinders(i):
+                axis = np.array([np.sin(c.rpy[1]), 0.0, np.cos(c.rpy[1])])  # z pitched about y (rpy = 0, p, 0)
+                p0, p1 = (frame[:3, :3] @ (np.asarray(c.xyz) + s * axis * c.length / 2) + frame[:3, 3] for s in (-1, 1))
+                out.append((p0, p1, c.radius))
+        T = T @ dh_transform(q[i], DH_A[i], DH_D[i], DH_ALPHA[i])
+    return out
+
+
 def within_limits(q: np.ndarray) -> bool:
     return bool(np.all(q >= Q_LOWER - 1e-9) and np.all(q <= Q_UPPER + 1e-9))
 

@@ -11,8 +11,8 @@ import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import (MIN_CLEARANCE, MIN_REFIT_SHARE, HeightMap, grasp_room, locate_face, median_depth,
-                              plan_grasp)
+from grasp.grasp_pose import (MIN_CLEARANCE, MIN_REFIT_SHARE, HeightMap, arm_clearance, grasp_room, locate_face,
+                              median_depth, plan_grasp)
 from grasp.perception import Label, OraclePerception, Seen, capture_stream, oracle_labels
 from grasp.scenery import Scenery, distractor_meshes
 from grasp.trials import Recorder, attempt_pick, populate, still_look
@@ -241,3 +241,35 @@ def test_a_face_under_the_threshold_is_grasped_only_when_no_confident_one_can_be
     assert box not in cell.placed and can in cell.placed
     second = attempt_pick(cell, perception, "none", np.random.default_rng(2), Recorder(None), "clutter", 0, "mixed", 1)
     assert second.success and second.object == "can" and "a guess, score 0.30" in second.detail, second
+
+
+def test_the_wrist_links_are_kept_off_a_tall_neighbour_on_the_robots_side(cell):
+    # A short can with a tall box 2.5 cm behind it (toward the robot). Fingers, palm and the wrist housing above
+    # it clear the box, but at the can's grasp the wrist links (link4, link5) come down to 23 cm, an arm's length
+    # back from the gripper, inside the 23 cm box: the can has no grasp until the box is gone.
+    can = cl.primitive_object("short", "cylinder", (0.04, 0.05), (60, 160, 70))
+    tower = cl.primitive_object("tower", "box", (0.075, 0.07, 0.23), (200, 60, 40))
+    cell.reset()
+    c = _place(cell, can, (0.52, 0.10))
+    t = _place(cell, tower, (0.52 - 0.04 - 0.025 - 0.0375, 0.10))
+    cell.settle(0.3)
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    median_m = median_depth(stream.depth_m)
+    heights = HeightMap.from_depth(cell.camera, median_m)
+    label = oracle_labels(cell, stream.truth)[c]
+    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), stream.depth_m, median_m)
+    obstacles = heights.around(face)
+    yaw = np.pi / 2  # closing across the line to the box
+    assert grasp_room(cell, face, obstacles, yaw, face.width + 0.04)[1] >= MIN_CLEARANCE
+    T = cl.top_down_tcp(np.array([*face.centre_world[:2], face.top_z - 0.025]), yaw)
+    q = cell.solve_ik(T, cl.HOME_Q)
+    assert arm_clearance(q, obstacles) < 0
+    cell.set_arm(q)  # pybullet agrees: link4 is inside the box there
+    assert min(p[8] for p in cell.client.getClosestPoints(cell.robot, t, 0.05, linkIndexA=cell.link["link4"])) < 0
+    cell.set_arm(cl.HOME_Q)
+    assert plan_grasp(cell, face, heights) == "blocked"
+    first = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(1), Recorder(None), "clutter", 0,
+                         "mixed", 0)
+    second = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(2), Recorder(None), "clutter", 0,
+                          "mixed", 1)
+    assert (first.object, second.object) == ("tower", "short") and first.success and second.success, (first, second)
