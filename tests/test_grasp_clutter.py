@@ -165,6 +165,15 @@ def test_a_leaning_box_top_is_refit_on_its_tilted_plane(cell):
     assert np.linalg.norm(face.centre_world[:2] - top[:2]) < 4e-3
 
 
+def _seen_exactly(cell, uid):
+    """Object ``uid``'s top face located from one noise-free look (its oracle label), and the look's heights."""
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    median_m = median_depth(stream.depth_m)
+    label = oracle_labels(cell, stream.truth)[uid]
+    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), stream.depth_m, median_m)
+    return face, HeightMap.from_depth(cell.camera, median_m)
+
+
 def test_a_box_beside_a_tall_neighbour_near_one_end_is_grasped_off_centre(cell):
     # A box 16 cm long; a cylinder too wide to grasp stands beside its long side, 10 cm from its centre. The
     # palm (17 cm along the closing direction) over the box's centre would hit the cylinder; 4 cm off-centre,
@@ -175,11 +184,7 @@ def test_a_box_beside_a_tall_neighbour_near_one_end_is_grasped_off_centre(cell):
     b = _place(cell, box, (0.50, 0.0))
     _place(cell, drum, (0.60, 0.115))
     cell.settle(0.3)
-    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
-    median_m = median_depth(stream.depth_m)
-    heights = HeightMap.from_depth(cell.camera, median_m)
-    label = oracle_labels(cell, stream.truth)[b]
-    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), stream.depth_m, median_m)
+    face, heights = _seen_exactly(cell, b)
     centred = grasp_room(cell, face, heights.around(face), face.short_axis_yaw, face.width + 0.04)[1]
     assert centred < 0
     plan = plan_grasp(cell, face, heights)
@@ -253,11 +258,7 @@ def test_the_wrist_links_are_kept_off_a_tall_neighbour_on_the_robots_side(cell):
     c = _place(cell, can, (0.52, 0.10))
     t = _place(cell, tower, (0.52 - 0.04 - 0.025 - 0.0375, 0.10))
     cell.settle(0.3)
-    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
-    median_m = median_depth(stream.depth_m)
-    heights = HeightMap.from_depth(cell.camera, median_m)
-    label = oracle_labels(cell, stream.truth)[c]
-    face = locate_face(cell.camera, Seen(label.shape, label.rbox, 1.0, 10), stream.depth_m, median_m)
+    face, heights = _seen_exactly(cell, c)
     obstacles = heights.around(face)
     yaw = np.pi / 2  # closing across the line to the box
     assert grasp_room(cell, face, obstacles, yaw, face.width + 0.04)[1] >= MIN_CLEARANCE
