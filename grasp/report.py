@@ -217,8 +217,12 @@ def render_report(summaries: list[dict], notes: list[str], left_out: list[str] =
              "minimum-area rectangle on that plane -- so the grasp yaw and size do not take the detector's "
              "rbox angle error (`grasp.grasp_pose.refit_top_face`; the detection is kept when depth shows "
              "too little); a `-norefit` setting keeps the perceived outline instead, to show what the detector "
-             "alone contributes. Detector score thresholds are chosen by `synthgen grasp tune` on tuning seeds "
-             "whose scenes are never evaluated (each setting below names its seeds).",
+             "alone contributes. The planner keeps fingers, palm and wrist links clear of every point the depth "
+             "shows, grasps a box off-centre when no grasp through its centre is clear, and tries no grasp that "
+             "would hit (`grasp.grasp_pose.plan_grasp`). Detector score thresholds are chosen by `synthgen grasp "
+             "tune` on tuning seeds whose scenes are never evaluated (each setting below names its seeds); a face "
+             "found only under them is grasped when no confident face can be, and its attempt's detail says "
+             "\"a guess\".",
              "",
              "## Summary beside the paper", ""]
     rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",
