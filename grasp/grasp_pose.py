@@ -33,7 +33,7 @@ import numpy as np
 
 from grasp import ur5
 from grasp.cell import HOME_Q, Cell, top_down_tcp
-from grasp.perception import Seen, face_polygon_px
+from grasp.perception import Seen, face_polygon_px, polygon_mask
 from synthgen.geometry import (deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points,
                                rbox_to_polygon)
 from synthgen.scene import Camera
@@ -113,9 +113,7 @@ def _disk_mask(shape, centre, radius) -> np.ndarray:
 def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
     """Median over the frames of the median valid depth near the face centre (m), or None."""
     shape = depths[0].shape
-    inside = np.zeros(shape, np.uint8)
-    cv2.fillPoly(inside, [np.round(face_polygon_px(seen) * 4).astype(np.int32)], 1, shift=2)
-    inside = inside.astype(bool)
+    inside = polygon_mask(shape, face_polygon_px(seen))
     radius = max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2)
     for region in (inside & _disk_mask(shape, seen.rbox[:2], radius), inside):
         per_frame = [float(np.median(d[region & (d > 0)])) for d in depths if np.any(region & (d > 0))]
@@ -178,10 +176,9 @@ def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: floa
     v, u = np.nonzero(np.isfinite(median_m))
     uv = np.stack([u, v], axis=1).astype(np.float64)
     pts = deproject_points(camera.K, camera.T_world_cam, uv, median_m[v, u])
-    core = np.zeros((H, W), np.uint8)  # the seen face shrunk to 70 % about its centre: its own pixels
-    outline = seen.rbox[:2] + 0.7 * (face_polygon_px(seen) - seen.rbox[:2])
-    cv2.fillPoly(core, [np.round(outline * 4).astype(np.int32)], 1, shift=2)
-    normal = top_plane_normal(pts, core[v, u] > 0, top_z)
+    # the seen face shrunk to 70 % about its centre: its own pixels
+    core = polygon_mask((H, W), seen.rbox[:2] + 0.7 * (face_polygon_px(seen) - seen.rbox[:2]))
+    normal = top_plane_normal(pts, core[v, u], top_z)
     centre_world = ray_plane_points(camera.K, camera.T_world_cam, seen.rbox[None, :2], top_z)[0]
     plane_z = float(centre_world @ normal / normal[2])  # the plane through the centre, at x = y = 0
     on_plane = np.zeros((H, W), np.uint8)
@@ -209,9 +206,7 @@ def refit_top_face(camera: Camera, seen: Seen, median_m: np.ndarray, top_z: floa
     if rbox[2] * rbox[3] > MAX_REFIT_GROWTH * detected_area:
         return None
     if rbox[2] * rbox[3] < MIN_REFIT_SHARE * detected_area:
-        inside = np.zeros((H, W), np.uint8)
-        cv2.fillPoly(inside, [np.round(face_polygon_px(seen) * 4).astype(np.int32)], 1, shift=2)
-        rest = (inside > 0) & ~segment
+        rest = polygon_mask((H, W), face_polygon_px(seen)) & ~segment
         if np.count_nonzero(rest & other_surface) < MIN_SPILL_SHARE * np.count_nonzero(rest):
             return None
     return rbox_to_polygon(rbox)

@@ -132,10 +132,9 @@ def oracle_labels(cell: Cell, truth: RGBD) -> dict[int, Label]:
         shape, rbox, poly = face_outline_px(cell, face, T)
         if poly[:, 0].min() < 0 or poly[:, 1].min() < 0 or poly[:, 0].max() > W - 1 or poly[:, 1].max() > H - 1:
             continue
-        mask = np.zeros((H, W), np.uint8)
-        cv2.fillPoly(mask, [np.round(poly * 4).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=2)
+        mask = polygon_mask((H, W), poly)
         area = int(mask.sum())
-        if area and (mask.astype(bool) & (truth.body_id == uid)).sum() >= MIN_VISIBLE * area:
+        if area and (mask & (truth.body_id == uid)).sum() >= MIN_VISIBLE * area:
             out[uid] = Label(shape, rbox, 1.0)
     return out
 
@@ -225,3 +224,10 @@ def group_detections(per_frame: list[list[Label]], min_frames: int | None = None
 def face_polygon_px(seen: Seen) -> np.ndarray:
     """The outline of a seen face in pixels (rectangle corners or a 64-gon of the ellipse)."""
     return rbox_to_polygon(seen.rbox) if seen.shape == "rectangle" else ellipse_to_polygon(seen.rbox)
+
+
+def polygon_mask(shape: tuple[int, int], polygon_px: np.ndarray) -> np.ndarray:
+    """The pixels (bool, ``shape``) inside a polygon (N, 2) given in pixels, its vertices at quarter-pixel precision."""
+    mask = np.zeros(shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(np.asarray(polygon_px) * 4).astype(np.int32)], 1, shift=2)
+    return mask.astype(bool)
