@@ -29,7 +29,8 @@ from synthgen.progress import progress
 
 PROTOCOL_VERSION = 6  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
 #                       5: feed looks that move nothing are no attempts, feed takes fresh faces first;
-#                       6: off-centre box grasps, blocked grasps not tried, spilled detections refit
+#                       6: off-centre box grasps, blocked grasps not tried, spilled detections refit, wall bands
+#                          opened, wrist links checked, guesses under the thresholds
 
 
 def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | Path | None = None,

@@ -409,12 +409,13 @@ def arm_clearance(q: np.ndarray, obstacles: np.ndarray) -> float:
     """The smallest distance (m) from the wrist links' cylinders (``ARM_LINKS``) at joint angles ``q`` to the
     obstacle points; negative: a point lies inside one. Why: beside a tall neighbour the wrist comes down to the
     height of its top, an arm's length from the gripper's own footprint."""
+    if not len(obstacles):
+        return np.inf
     free = np.inf
     for p0, p1, radius in ur5.link_capsules(q, ARM_LINKS):
         d = p1 - p0
         t = np.clip((obstacles - p0) @ d / (d @ d), 0.0, 1.0)
-        if len(obstacles):
-            free = min(free, float(np.min(np.linalg.norm(obstacles - (p0 + t[:, None] * d), axis=1))) - radius)
+        free = min(free, float(np.min(np.linalg.norm(obstacles - (p0 + t[:, None] * d), axis=1))) - radius)
     return free
 
 

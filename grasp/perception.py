@@ -182,19 +182,29 @@ class DetectorPerception:
         self.conf = None if str(weights) == "classical" else dict(conf)
         self.refit = refit
 
+    def _detect(self, stream: Stream, floor: float) -> list[list[Label]]:
+        found = [self.model.detect(bgr) if self.conf is None else self.model.detect(bgr, conf=floor)
+                 for bgr in stream.colour_bgr]
+        return [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in dets] for dets in found]
+
     def detections(self, cell: Cell, stream: Stream) -> list[list[Label]]:
         """Per frame, every detection down to ``GUESS_CONF`` (the classical baseline: its own threshold)."""
-        found = [self.model.detect(bgr) if self.conf is None else
-                 self.model.detect(bgr, conf=min(GUESS_CONF, *self.conf.values())) for bgr in stream.colour_bgr]
-        return [[Label(d.shape, np.asarray(d.rbox, float), float(d.score)) for d in dets] for dets in found]
+        return self._detect(stream, min(GUESS_CONF, *self.conf.values()) if self.conf else 0.0)
 
     def confident(self, label: Label) -> bool:
         """At or above its shape's tuned threshold."""
         return self.conf is None or label.score >= self.conf[label.shape]
 
     def detect_stream(self, cell: Cell, stream: Stream) -> list[list[Label]]:
-        """Per frame, the confident detections."""
-        return [[d for d in dets if self.confident(d)] for dets in self.detections(cell, stream)]
+        """Per frame, the confident detections (the feed's live frames: no guesses, so no lower floor)."""
+        found = self._detect(stream, min(self.conf.values()) if self.conf else 0.0)
+        return [[d for d in dets if self.confident(d)] for dets in found]
+
+
+def same_place(a, b) -> bool:
+    """Two faces (a :class:`Label` or :class:`Seen` each) are one: the same shape, their centres within half the
+    smaller one's shorter side."""
+    return a.shape == b.shape and np.hypot(*(a.rbox[:2] - b.rbox[:2])) < 0.5 * min(a.rbox[3], b.rbox[3])
 
 
 def group_detections(per_frame: list[list[Label]], min_frames: int | None = None) -> list[Seen]:
@@ -205,9 +215,7 @@ def group_detections(per_frame: list[list[Label]], min_frames: int | None = None
     for labels in per_frame:
         for lab in sorted(labels, key=lambda d: -d.score):
             for g in groups:
-                ref = g[0]
-                if ref.shape == lab.shape and np.hypot(*(lab.rbox[:2] - ref.rbox[:2])) < 0.5 * min(ref.rbox[3],
-                                                                                                    lab.rbox[3]):
+                if same_place(g[0], lab):
                     g.append(lab)
                     break
             else:

@@ -40,7 +40,7 @@ from grasp.clutter import dense_layout, yawed
 from grasp.scenery import DISTRACTORS_PER_TRIAL, Scenery
 from grasp.grasp_pose import (ENOUGH_CLEARANCE, MIN_CLEARANCE, GraspPlan, HeightMap, distinct_faces, locate_face,
                               median_depth, plan_grasp)
-from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels
+from grasp.perception import Seen, capture_stream, face_outline_px, group_detections, oracle_labels, same_place
 from synthgen.errors import UserError
 from synthgen.geometry import angle_diff_deg, convex_overlap, ellipse_to_polygon, project_points
 from synthgen.scene import Camera
@@ -390,26 +390,21 @@ class Look:
     guesses: list[Seen] = field(default_factory=list)
 
 
-def _same_place(a: Seen, b: Seen) -> bool:
-    """One face twice: the same shape, centres within half the smaller side (as frames are grouped)."""
-    return a.shape == b.shape and np.hypot(*(a.rbox[:2] - b.rbox[:2])) < 0.5 * min(a.rbox[3], b.rbox[3])
-
-
 def still_look(cell: Cell, perception, depth_noise: str, rng: np.random.Generator) -> Look:
     """The paper's look at a still scene: one view through the sensor 10 times, detections grouped by face;
     the faces found at lower scores only are the look's guesses (:data:`grasp.perception.GUESS_CONF`)."""
     stream = capture_stream(cell, depth_noise, rng, colour_frames=perception.colour_frames)
     frames = perception.detections(cell, stream)
     seen = group_detections([[d for d in dets if perception.confident(d)] for dets in frames])
-    guesses = [g for g in group_detections(frames) if not any(_same_place(g, s) for s in seen)]
+    guesses = [g for g in group_detections(frames) if not any(same_place(g, s) for s in seen)]
     return Look(stream.colour_bgr[0], seen, stream.depth_m, guesses)
 
 
-def plans_of(cell: Cell, seen: list[Seen], look: Look, median_m: np.ndarray, refit: bool) -> tuple[list, list]:
+def plans_of(cell: Cell, seen: list[Seen], look: Look, median_m: np.ndarray, heights: HeightMap,
+             refit: bool) -> tuple[list, list]:
     """(faces located in depth, their grasp plans or the reasons they have none) of the ``seen`` faces."""
     faces = distinct_faces([f for f in (locate_face(cell.camera, s, look.depth_m, median_m, refit) for s in seen)
                             if f is not None])
-    heights = HeightMap.from_depth(cell.camera, median_m)
     return faces, [plan_grasp(cell, f, heights) for f in faces]
 
 
@@ -437,11 +432,15 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     seen = look.seen
     n_seen = len(seen)
     recorder.top(look.colour_bgr, seen)
-    median_m = median_depth(look.depth_m) if seen or look.guesses else None  # once for all faces and the heights
-    faces, planned = plans_of(cell, seen, look, median_m, perception.refit) if seen else ([], [])
+    faces, planned = [], []
+    if seen or look.guesses:  # the median depth and the heights once, for every face
+        median_m = median_depth(look.depth_m)
+        heights = HeightMap.from_depth(cell.camera, median_m)
+    if seen:
+        faces, planned = plans_of(cell, seen, look, median_m, heights, perception.refit)
     plans = [p for p in planned if not isinstance(p, str)]
     if not plans and look.guesses:  # nothing confident to grasp: the best guess that has a grasp, if any
-        guess_plans = [p for p in plans_of(cell, look.guesses, look, median_m, perception.refit)[1]
+        guess_plans = [p for p in plans_of(cell, look.guesses, look, median_m, heights, perception.refit)[1]
                        if not isinstance(p, str)]
         if guess_plans:  # a spot not failed at first, then the detector's best score
             plans = [max(guess_plans, key=lambda p: (choose_key(p, list(failed_xy))[0], p.face.seen.score))]
