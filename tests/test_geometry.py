@@ -389,3 +389,15 @@ def test_median_rbox_takes_angles_modulo_the_shapes_period():
     np.testing.assert_allclose(g.median_rbox(boxes), [11, 20, 41, 20, -89.0])  # not 89 - 89 - 87 over 3
     squares = np.array([[0, 0, 30, 30, 44.0], [0, 0, 30, 30, -44.0], [0, 0, 30, 30, 45.0]])
     assert abs(g.angle_diff_deg(g.median_rbox(squares, period=90.0)[4], 45.0, 90.0)) < 1e-9
+
+
+def test_segment_distances_against_brute_force_sampling():
+    rng = np.random.default_rng(3)
+    for dim in (2, 3):
+        a, b = rng.normal(size=dim), rng.normal(size=dim)
+        pts = rng.normal(scale=2.0, size=(50, dim))
+        along = a + np.linspace(0.0, 1.0, 20001)[:, None] * (b - a)
+        brute = np.min(np.linalg.norm(pts[:, None, :] - along[None], axis=2), axis=1)
+        np.testing.assert_allclose(g.segment_distances(pts, a, b), brute, atol=1e-4)
+    # a degenerate segment is its point
+    np.testing.assert_allclose(g.segment_distances([[3.0, 4.0]], [0.0, 0.0], [0.0, 0.0]), [5.0])

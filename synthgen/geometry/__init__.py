@@ -33,6 +33,7 @@ from synthgen.geometry.affine import (
     as_homogeneous,
 )
 from synthgen.geometry.angles import angle_diff_deg, angle_period
+from synthgen.geometry.distance import segment_distances
 from synthgen.geometry.ellipse import (
     conic_to_ellipse,
     ellipse_to_conic,
@@ -107,6 +108,7 @@ __all__ = [
     "rbox_axes",
     "rbox_iou",
     "rbox_to_polygon",
+    "segment_distances",
     "transform_conic",
     "transform_rbox",
     "wrap_angle_deg",
