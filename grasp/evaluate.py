@@ -27,10 +27,14 @@ from synthgen import atomic
 from synthgen.errors import UserError
 from synthgen.progress import progress
 
-PROTOCOL_VERSION = 6  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
+PROTOCOL_VERSION = 7  # 2: dense clutter, scenery, tuned thresholds; 3: tilted tops, slide; 4: glossy refit;
 #                       5: feed looks that move nothing are no attempts, feed takes fresh faces first;
 #                       6: off-centre box grasps, blocked grasps not tried, spilled detections refit, wall bands
-#                          opened, wrist links checked, guesses under the thresholds
+#                          opened, wrist links checked, guesses under the thresholds;
+#                       7: a face's own rim no neighbour to its lift, a lying can's grasp aimed at its middle,
+#                          a shallow grip beside the usual one, a lid with no depth located from its wall, feed
+#                          objects put down off the hand's way to the handover pose and a still look (guesses
+#                          too) once all appeared, no guess retried where a grasp failed
 
 
 def setting_name(perception: str, depth_noise: str, quick: bool, weights: str | Path | None = None,

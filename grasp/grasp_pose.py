@@ -26,7 +26,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -35,7 +35,7 @@ from grasp import ur5
 from grasp.cell import HOME_Q, Cell, top_down_tcp
 from grasp.perception import Seen, face_polygon_px, polygon_mask
 from synthgen.geometry import (deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points,
-                               rbox_to_polygon)
+                               rbox_to_polygon, segment_distances)
 from synthgen.scene import Camera
 
 CENTRE_WINDOW = 0.3       # depth window radius, as a fraction of the face's smaller half-size (px)
@@ -47,7 +47,10 @@ LIFT_HEIGHT = 0.15        # m
 ENOUGH_CLEARANCE = 0.02   # m: beyond this, more free space around the fingers does not make a grasp better
 MIN_CLEARANCE = 0.005     # m: less, and a finger may graze what the camera sees only from one side
 MIN_GRIP = 0.015          # m of the object's height the pads must hold
-OWN_MARGIN = 0.006        # m: depth points this close outside a face's outline are its own object's walls
+SHALLOW_GRIP = 0.025      # m: the shallower grip tried beside the usual one, where that one has little room
+OWN_MARGIN = 0.006        # m: depth points this close outside a face's outline are its own object's walls ...
+OWN_RISE = 0.010          # ... or rim, when no more than this above its top
+RIM_MARGIN = 0.020        # m: to the lift, points this close outside a face and no higher are its own rim
 CYLINDER_YAWS = 12
 WRIST_HALF_SIZE = 0.05    # m: half the footprint of the wrist housings above the palm
 ARM_LINKS = (3, 4, 5)     # the wrist links (link4-link6, 0-based) checked against what the depth shows
@@ -60,6 +63,10 @@ MAX_REFIT_GROWTH = 4.0    # a refit face larger than this times the detected one
 MIN_REFIT_SHARE = 0.5     # ... one smaller than this share of it is a fragment between holes (a glossy top),
 MIN_SPILL_SHARE = 0.5     # unless this share of the rest of the detected face is other surfaces (it spilled over)
 MIN_TOP_HEIGHT = 0.01     # m: a "face" this close to the table is the table, not an object
+WALL_RING = 0.3           # a lid with no depth: its can's wall is sought this share of the ellipse beyond it
+WALL_TOLERANCE = 0.004    # m: a wall point lies this close to the cylinder its lid's height makes ...
+MIN_WALL_PIXELS = 30      # ... and at least this many must, or the height stays unknown
+MAX_TOP_HEIGHT = 0.45     # m: the tallest top a wall is fitted up to
 MIN_TOP_TILT_DEG = 4.0    # a fitted top plane tilted less is level, up to depth noise
 MAX_TOP_TILT_DEG = 30.0   # ... and one tilted further is not one plane: keep the level one
 
@@ -110,12 +117,13 @@ def _disk_mask(shape, centre, radius) -> np.ndarray:
     return (u - centre[0]) ** 2 + (v - centre[1]) ** 2 <= radius**2
 
 
-def face_depth(seen: Seen, depths: tuple[np.ndarray, ...]) -> float | None:
-    """Median over the frames of the median valid depth near the face centre (m), or None."""
+def face_depth(seen: Seen, depths: tuple[np.ndarray, ...], whole_face: bool = True) -> float | None:
+    """Median over the frames of the median valid depth near the face centre (m); where no frame has any
+    there, the same over the whole face (unless ``whole_face`` is False); None when that has none either."""
     shape = depths[0].shape
     inside = polygon_mask(shape, face_polygon_px(seen))
     radius = max(2.0, CENTRE_WINDOW * seen.rbox[3] / 2)
-    for region in (inside & _disk_mask(shape, seen.rbox[:2], radius), inside):
+    for region in [inside & _disk_mask(shape, seen.rbox[:2], radius)] + ([inside] if whole_face else []):
         per_frame = [float(np.median(d[region & (d > 0)])) for d in depths if np.any(region & (d > 0))]
         if per_frame:
             return float(np.median(per_frame))
@@ -218,14 +226,18 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], medi
 
     ``median_m`` is ``median_depth(depths)``, computed once per look for all its faces and its height map.
 
-    None too when the "face" lies on the table (below ``MIN_TOP_HEIGHT``): a false detection.
+    None too when the "face" lies on the table (below ``MIN_TOP_HEIGHT``): a false detection, such as the hole
+    of a roll of tape -- unless it is an ellipse with no depth near its centre in any frame, whose can's wall
+    gives it a height (:func:`top_from_wall`): a glossy lid has no depth of its own, and what little its outline
+    holds may be the table seen past its rim.
     ``refit=False`` keeps a rectangle's detected outline (to show what the detector alone contributes).
     """
     z_cam = face_depth(seen, depths)
-    if z_cam is None:
-        return None
-    top_z = float(deproject_points(camera.K, camera.T_world_cam, seen.rbox[:2], [z_cam])[0, 2])
-    if top_z < MIN_TOP_HEIGHT:
+    top_z = None if z_cam is None else float(deproject_points(camera.K, camera.T_world_cam, seen.rbox[:2], [z_cam])[0, 2])
+    if (seen.shape == "ellipse" and (top_z is None or top_z < MIN_TOP_HEIGHT)
+            and face_depth(seen, depths, whole_face=False) is None):  # a glossy lid: its centre blind in every
+        top_z = top_from_wall(camera, seen, median_m)                   # frame, the table seen past its rim
+    if top_z is None or top_z < MIN_TOP_HEIGHT:
         return None
     poly = ray_plane_points(camera.K, camera.T_world_cam, face_polygon_px(seen), top_z)[:, :2]
     if seen.shape == "rectangle" and refit:
@@ -239,6 +251,43 @@ def locate_face(camera: Camera, seen: Seen, depths: tuple[np.ndarray, ...], medi
         length, width = float(fit[2]), float(fit[3])
         short_yaw = float(np.radians(fit[4]) + np.pi / 2)
     return Face3D(seen, np.array([fit[0], fit[1], top_z]), poly, width, length, short_yaw)
+
+
+def top_from_wall(camera: Camera, seen: Seen, median_m: np.ndarray) -> float | None:
+    """The height (m) of a can's lid that has no depth, from its wall, or None.
+
+    Why: a glossy lid mirrors the light into the lens as one flat patch, so stereo finds no depth on any of it,
+    while the curved wall below still has some. Cast onto the plane at height h, the ellipse is a circle
+    (centre c, radius r). The wall is the largest set of valid depth points just outside the ellipse that lie on
+    one such vertical cylinder below its h; the height is then where those points' mean distance from the
+    circle is zero -- at the wrong h the circle slides along the camera's rays and grows or shrinks, off the wall.
+    """
+    grown = np.array(seen.rbox, dtype=np.float64)
+    grown[2:4] *= 1.0 + 2.0 * WALL_RING
+    outline = face_polygon_px(seen)
+    ring = polygon_mask(median_m.shape, face_polygon_px(replace(seen, rbox=grown)))
+    ring &= ~polygon_mask(median_m.shape, outline) & (median_m > 0)
+    v, u = np.nonzero(ring)
+    if len(u) < MIN_WALL_PIXELS:
+        return None
+    pts = deproject_points(camera.K, camera.T_world_cam, np.stack([u, v], axis=1).astype(np.float64), median_m[v, u])
+    heights = np.arange(MIN_TOP_HEIGHT, MAX_TOP_HEIGHT, WALL_TOLERANCE / 4)
+    off_wall = np.empty((len(heights), len(pts)))  # signed distance of each point from each height's cylinder
+    for i, h in enumerate(heights):
+        circle = ray_plane_points(camera.K, camera.T_world_cam, outline, h)[:, :2]
+        centre, radius = circle.mean(axis=0), np.sqrt(polygon_area(circle) / np.pi)
+        off_wall[i] = np.hypot(*(pts[:, :2] - centre).T) - radius
+    below = (pts[None, :, 2] < heights[:, None] + WALL_TOLERANCE) & (pts[None, :, 2] > MIN_TOP_HEIGHT)
+    on_wall = (np.abs(off_wall) < WALL_TOLERANCE) & below
+    best = int(np.argmax(on_wall.sum(axis=1)))
+    if on_wall[best].sum() < MIN_WALL_PIXELS:
+        return None
+    mean_off = off_wall[:, on_wall[best]].mean(axis=1)
+    crossings = np.nonzero(np.sign(mean_off[:-1]) != np.sign(mean_off[1:]))[0]
+    if not len(crossings):
+        return float(heights[best])
+    i = int(crossings[np.argmin(np.abs(crossings - best))])
+    return float(heights[i] + (heights[i + 1] - heights[i]) * mean_off[i] / (mean_off[i] - mean_off[i + 1]))
 
 
 def distinct_faces(faces: list[Face3D], max_iou: float = 0.5) -> list[Face3D]:
@@ -274,11 +323,26 @@ class HeightMap:
 
     def around(self, face: Face3D, radius: float = 0.25) -> np.ndarray:
         """Points within ``radius`` (xy) of the face that are not the face's own object: neither on or under
-        its top (within ``OWN_MARGIN`` of its outline, up to 1 cm above it) -- its walls seen obliquely."""
+        its top (within ``OWN_MARGIN`` of its outline, up to ``OWN_RISE`` above it) -- its walls seen obliquely."""
         p = self.points
         near = p[np.hypot(p[:, 0] - face.centre_world[0], p[:, 1] - face.centre_world[1]) < radius]
-        own = (outside_distance(face.polygon_xy, near[:, :2]) < OWN_MARGIN) & (near[:, 2] < face.top_z + 0.01)
-        return near[~own]
+        return near[~_own(face, near, OWN_MARGIN)]
+
+
+def _own(face: Face3D, pts: np.ndarray, margin: float) -> np.ndarray:
+    """Which points lie within ``margin`` outside the face's outline and no more than ``OWN_RISE`` above it."""
+    return (outside_distance(face.polygon_xy, pts[:, :2]) < margin) & (pts[:, 2] < face.top_z + OWN_RISE)
+
+
+def tallest_neighbour(face: Face3D, obstacles: np.ndarray) -> float:
+    """The top (m) of the tallest thing around ``face`` (0: none), which its object clears when lifted.
+
+    Why ``RIM_MARGIN``, not ``OWN_MARGIN``: a detected lid's outline falls a few millimetres inside the real
+    rim, and depth smears at edges, so the rim's points counted as a neighbour as tall as the object itself;
+    its lift then went its own height higher, past the arm's reach over the far side of the table.
+    """
+    others = obstacles[~_own(face, obstacles, RIM_MARGIN), 2]
+    return float(others.max()) if len(others) else 0.0
 
 
 def outside_distance(convex_xy: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
@@ -302,13 +366,13 @@ def _part_distance(pts_ab: np.ndarray, centre_ab, half_ab) -> np.ndarray:
 
 
 def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, opening: float,
-               offset: float = 0.0) -> tuple[float, float]:
+               offset: float = 0.0, max_grip: float = np.inf) -> tuple[float, float]:
     """(fingertip height, clearance) of a top-down grasp of ``face`` closing along ``yaw``, its centre
     ``offset`` m from the face's centre across the closing direction (along a box's long side).
 
     The tips go ``DEPTH_FRACTION`` of the way down from the top to whatever lies under the finger pads
-    (the table, the box a box stands on, a neighbour's top), stopping 5 mm above it and no closer than
-    ``MIN_TIP_HEIGHT`` to the table; the clearance is the smallest distance from a pad, the palm or the
+    (the table, the box a box stands on, a neighbour's top), at most ``max_grip`` below the top, stopping
+    5 mm above it and no closer than ``MIN_TIP_HEIGHT`` to the table; the clearance is the smallest distance from a pad, the palm or the
     wrist to an obstacle point higher than that part's bottom (capped at ``ENOUGH_CLEARANCE``; negative:
     it would hit something). Clearance -1 when the pads would grip less than ``MIN_GRIP`` of the object.
     """
@@ -324,8 +388,8 @@ def grasp_room(cell: Cell, face: Face3D, obstacles: np.ndarray, yaw: float, open
     under = np.concatenate([z[_part_distance(ab, ctr, half) <= 0] for ctr, half in pads] + [np.zeros(1)])
     floor = float(under.max())
     height = face.top_z - floor
-    tip_z = max(face.top_z - np.clip(DEPTH_FRACTION * height, MIN_GRIP, g.finger_length - 0.015),
-                floor + 0.005, MIN_TIP_HEIGHT)
+    grip = np.clip(DEPTH_FRACTION * height, MIN_GRIP, min(g.finger_length - 0.015, max_grip))
+    tip_z = max(face.top_z - grip, floor + 0.005, MIN_TIP_HEIGHT)
     if face.top_z - tip_z < MIN_GRIP - 1e-9:
         return tip_z, -1.0
     parts = pads + [((0.0, 0.0), (g.palm_size[1] / 2, g.palm_size[0] / 2)),
@@ -357,9 +421,12 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
     """The best reachable top-down grasp of ``face`` among what ``heights`` shows around it; "unreachable" when
     none has IK solutions the gripper spans, "blocked" when each one that has would hit a neighbour.
 
-    Candidates (yaw, offset) are ranked clear ones first (``MIN_CLEARANCE``), then by nearness to the face
-    centre (off-centre only when no grasp through the centre is clear: the grip holds best there), then by
-    clearance (up to ``ENOUGH_CLEARANCE``), then by how far the arm turns from its rest posture; IK is solved
+    Candidates (yaw, offset, and the usual grip or a ``SHALLOW_GRIP`` one) are ranked clear ones first
+    (``MIN_CLEARANCE``), then by nearness to the face centre (off-centre only when no grasp through the centre
+    is clear: the grip holds best there), then by clearance (up to ``ENOUGH_CLEARANCE``), the usual grip before
+    the shallow one, then by how far the arm turns from its rest posture. Why a shallow grip: in a pile the
+    depth shows the tops, not what lies under an overhang (a box lying across two others), and the deeper the
+    fingers go beside such a box, the more of that hidden room they need. IK is solved
     best-ranked first, a solution whose pads, palm or wrist links (:func:`arm_clearance`) would hit something
     is dropped, and the first rank with a solution left is the plan.
     """
@@ -368,7 +435,7 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
         return "unreachable"  # wider than the gripper opens
     opening = min(g.stroke, face.width + 2 * OPENING_MARGIN)
     obstacles = heights.around(face)
-    tallest_other = float(obstacles[:, 2].max()) if len(obstacles) else 0.0
+    tallest_other = tallest_neighbour(face, obstacles)
     pre_z = max(face.top_z, tallest_other) + PRE_GRASP_HEIGHT
     if face.seen.shape == "ellipse":
         yaws = [2 * np.pi * k / CYLINDER_YAWS for k in range(CYLINDER_YAWS)]
@@ -378,9 +445,11 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
     candidates = {}
     for offset in grasp_offsets(face, g.pad_size[0]):
         for yaw in yaws:
-            tip_z, free = grasp_room(cell, face, obstacles, yaw, opening, offset)
-            rank = (free >= MIN_CLEARANCE, -abs(offset), min(free, ENOUGH_CLEARANCE))
-            candidates.setdefault(rank, []).append((yaw, offset, tip_z, free))
+            usual = grasp_room(cell, face, obstacles, yaw, opening, offset)
+            shallow = grasp_room(cell, face, obstacles, yaw, opening, offset, SHALLOW_GRIP)
+            for shallower, (tip_z, free) in enumerate([usual] + ([shallow] if shallow[0] > usual[0] else [])):
+                rank = (free >= MIN_CLEARANCE, -abs(offset), min(free, ENOUGH_CLEARANCE), -shallower)
+                candidates.setdefault(rank, []).append((yaw, offset, tip_z, free))
     blocked = False
     for rank in sorted(candidates, reverse=True):
         solved = []
@@ -411,12 +480,8 @@ def arm_clearance(q: np.ndarray, obstacles: np.ndarray) -> float:
     height of its top, an arm's length from the gripper's own footprint."""
     if not len(obstacles):
         return np.inf
-    free = np.inf
-    for p0, p1, radius in ur5.link_capsules(q, ARM_LINKS):
-        d = p1 - p0
-        t = np.clip((obstacles - p0) @ d / (d @ d), 0.0, 1.0)
-        free = min(free, float(np.min(np.linalg.norm(obstacles - (p0 + t[:, None] * d), axis=1))) - radius)
-    return free
+    return min(float(np.min(segment_distances(obstacles, p0, p1))) - radius
+               for p0, p1, radius in ur5.link_capsules(q, ARM_LINKS))
 
 
 def _at(T: np.ndarray, z: float) -> np.ndarray:

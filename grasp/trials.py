@@ -267,10 +267,13 @@ def place_distractors(cell: Cell, scenery: Scenery, rng: np.random.Generator, tr
 
 
 def _true_top(cell: Cell, uid: int) -> tuple[np.ndarray, dict | None, np.ndarray]:
+    """The true centre of the object's upward face (world), the face, and the object's pose; an object with no
+    face up (a can lying on its side) gives the middle of its primitive, where a grasp of its side is aimed."""
     T = cell.object_pose(uid)
-    face = top_face(cell.placed[uid].obj.primitive, T)
+    obj = cell.placed[uid].obj
+    face = top_face(obj.primitive, T)
     if face is None:
-        return T[:3, 3], None, T
+        return T[:3, :3] @ obj.centroid_obj + T[:3, 3], None, T
     return T[:3, :3] @ np.asarray(face["centre"], float) + T[:3, 3], face, T
 
 
@@ -412,9 +415,9 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
                  protocol: str, group: int, group_kind: str, attempt: int,
                  failed_xy: list[np.ndarray] = (), look: Look | None = None) -> Attempt:
     """Look (or take ``look``, made by the caller), choose a face (:func:`choose_plan`), grasp it and carry it
-    to the handover pose. When no confident face has a grasp, the look's best guess that has one is taken (its
-    row's detail says so): a can the detector scored just under its threshold, or the neighbour it missed
-    that blocks the faces it saw."""
+    to the handover pose. When no confident face has a grasp, the look's best guess that has one, away from
+    where a grasp failed, is taken (its row's detail says so): a can the detector scored just under its
+    threshold, or the neighbour it missed that blocks the faces it saw."""
     wall0, steps0 = time.perf_counter(), cell.steps
     nan = float("nan")
     recorder.start(attempt)
@@ -439,11 +442,11 @@ def attempt_pick(cell: Cell, perception, depth_noise: str, rng: np.random.Genera
     if seen:
         faces, planned = plans_of(cell, seen, look, median_m, heights, perception.refit)
     plans = [p for p in planned if not isinstance(p, str)]
-    if not plans and look.guesses:  # nothing confident to grasp: the best guess that has a grasp, if any
+    if not plans and look.guesses:  # nothing confident to grasp: the best guess that has a grasp, if any,
         guess_plans = [p for p in plans_of(cell, look.guesses, look, median_m, heights, perception.refit)[1]
-                       if not isinstance(p, str)]
-        if guess_plans:  # a spot not failed at first, then the detector's best score
-            plans = [max(guess_plans, key=lambda p: (choose_key(p, list(failed_xy))[0], p.face.seen.score))]
+                       if not isinstance(p, str) and choose_key(p, list(failed_xy))[0]]  # where none failed
+        if guess_plans:  # (weak evidence: a guess that failed, on a distractor say, is not tried again)
+            plans = [max(guess_plans, key=lambda p: p.face.seen.score)]
             guessed = True
     if not plans:
         if not seen:

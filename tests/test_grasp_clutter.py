@@ -4,6 +4,7 @@ that takes what is free first and keeps the fingers off touching neighbours, tab
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -11,11 +12,12 @@ import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import (MIN_CLEARANCE, MIN_REFIT_SHARE, HeightMap, arm_clearance, grasp_room, locate_face,
-                              median_depth, plan_grasp)
-from grasp.perception import Label, OraclePerception, Seen, capture_stream, oracle_labels
+from grasp.grasp_pose import (LIFT_HEIGHT, MIN_CLEARANCE, MIN_REFIT_SHARE, OPENING_MARGIN, SHALLOW_GRIP, HeightMap,
+                              arm_clearance, grasp_room, locate_face, median_depth, plan_grasp, tallest_neighbour)
+from grasp.perception import (Label, OraclePerception, Seen, capture_stream, face_polygon_px, oracle_labels,
+                              polygon_mask)
 from grasp.scenery import Scenery, distractor_meshes
-from grasp.trials import Recorder, attempt_pick, populate, still_look
+from grasp.trials import Recorder, _aimed_at, attempt_pick, populate, still_look
 from synthgen.dataset.backgrounds import BackgroundSet
 from synthgen.geometry import polygon_to_rbox, project_points, rbox_to_polygon
 from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
@@ -274,3 +276,83 @@ def test_the_wrist_links_are_kept_off_a_tall_neighbour_on_the_robots_side(cell):
     second = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(2), Recorder(None), "clutter", 0,
                           "mixed", 1)
     assert (first.object, second.object) == ("tower", "short") and first.success and second.success, (first, second)
+
+
+def test_a_can_lying_on_its_side_is_the_object_a_grasp_of_its_middle_aims_at(cell):
+    # A chip tube knocked over: no face points up, and its base centre, the mesh origin, is 12.5 cm from the
+    # middle of the side a detector boxes; the grasp there is aimed at the tube, so touching it is no collision.
+    tube = cl.primitive_object("tube", "cylinder", (0.0375, 0.25))
+    cell.reset()
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # its axis along +x
+    T[:3, 3] = [0.5 - 0.125, 0.0, 0.0375]
+    uid = cell.add_object(tube, T)
+    cell.settle(0.3)
+    assert cl.top_face(tube.primitive, cell.object_pose(uid)) is None
+    plan = SimpleNamespace(face=SimpleNamespace(centre_world=np.array([0.5, 0.0, 0.075])))
+    assert _aimed_at(cell, plan) == uid
+
+
+def test_a_tall_cans_own_rim_is_no_neighbour_to_clear_so_the_far_corner_is_reached(cell):
+    # A 25 cm tube in the table's far corner, its lid detected 20 % small (as a detector's ellipse and the
+    # smeared depth of an edge give it). The rim's points outside the outline are the tube's own: counted as a
+    # neighbour as tall as the tube, they lifted it another 30 cm, past the arm's reach there (0.475 m).
+    tube = cl.primitive_object("tube", "cylinder", (0.0375, 0.25))
+    cell.reset()
+    uid = _place(cell, tube, (0.61, 0.19))
+    cell.settle(0.3)
+    stream = capture_stream(cell, "none", np.random.default_rng(0), colour_frames=1)
+    median_m = median_depth(stream.depth_m)
+    rbox = np.array(oracle_labels(cell, stream.truth)[uid].rbox, dtype=float)
+    rbox[2:4] *= 0.8
+    face = locate_face(cell.camera, Seen("ellipse", rbox, 1.0, 10), stream.depth_m, median_m)
+    heights = HeightMap.from_depth(cell.camera, median_m)
+    obstacles = heights.around(face)
+    assert obstacles[:, 2].max() > 0.24  # the rim, outside the small outline
+    assert tallest_neighbour(face, obstacles) < 0.01  # nothing but the table around it
+    plan = plan_grasp(cell, face, heights)
+    assert not isinstance(plan, str), plan
+    assert plan.lift_height - plan.T_world_tcp[2, 3] == pytest.approx(LIFT_HEIGHT)
+
+
+def test_a_grip_above_a_lower_neighbour_beside_the_fingers_is_preferred_to_the_usual_deeper_one(cell):
+    # A box 10 cm tall and, 8 mm beyond where a finger's outer face comes down, a 6.5 cm box. The usual grip
+    # (tips 5 cm down) passes its top within 8 mm; the shallow one (2.5 cm down) stays above it, 2 cm clear.
+    target = cl.primitive_object("target", "box", (0.16, 0.07, 0.10), (50, 60, 200))
+    low = cl.primitive_object("low", "box", (0.16, 0.07, 0.065), (200, 160, 40))
+    cell.reset()
+    t = _place(cell, target, (0.50, 0.0))
+    _place(cell, low, (0.50, 0.035 + OPENING_MARGIN + cell.gripper.pad_size[1] + 0.008 + 0.035))
+    cell.settle(0.3)
+    face, heights = _seen_exactly(cell, t)
+    usual = grasp_room(cell, face, heights.around(face), face.short_axis_yaw, face.width + 2 * OPENING_MARGIN)
+    assert usual[0] == pytest.approx(0.05, abs=3e-3) and MIN_CLEARANCE <= usual[1] < 0.012
+    plan = plan_grasp(cell, face, heights)
+    assert not isinstance(plan, str) and plan.clearance >= 0.018
+    assert plan.T_world_tcp[2, 3] == pytest.approx(face.top_z - SHALLOW_GRIP, abs=1e-6)
+    picked = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(1), Recorder(None), "clutter", 0,
+                          "box", 0)
+    assert picked.success and picked.object == "target", picked
+
+
+@pytest.mark.parametrize("size, xy", [((0.033, 0.10), (0.50, 0.0)), ((0.05, 0.07), (0.55, 0.10)),
+                                      ((0.0375, 0.25), (0.60, 0.18))])
+def test_a_lid_with_no_depth_is_located_from_its_cans_wall(cell, size, xy):
+    # A glossy lid mirrors the light into the lens: no depth anywhere on it (here: removed, with a margin);
+    # the wall below it still has depth, and the cylinder through it gives the lid's height and centre.
+    can = cl.primitive_object("can", "cylinder", size)
+    cell.reset()
+    uid = _place(cell, can, xy)
+    cell.settle(0.3)
+    stream = capture_stream(cell, "zed", np.random.default_rng(0), colour_frames=1)
+    rbox = np.array(oracle_labels(cell, stream.truth)[uid].rbox, dtype=float)
+    seen = Seen("ellipse", rbox, 1.0, 10)
+    lid = polygon_mask(stream.depth_m[0].shape, face_polygon_px(Seen("ellipse", rbox * [1, 1, 1.1, 1.1, 1], 1.0, 10)))
+    depths = tuple(np.where(lid, 0.0, d) for d in stream.depth_m)
+    face = locate_face(cell.camera, seen, depths, median_depth(depths))
+    top = cell.object_pose(uid)[:3, 3] + [0.0, 0.0, size[1]]
+    assert face is not None and np.linalg.norm(face.centre_world - top) < 4e-3, (face, top)
+    assert abs(face.width - 2 * size[0]) < 4e-3
+    walled = polygon_mask(lid.shape, face_polygon_px(Seen("ellipse", rbox * [1, 1, 3, 3, 1], 1.0, 10)))
+    bare = tuple(np.where(walled, 0.0, d) for d in stream.depth_m)  # no wall either: no height to be had
+    assert locate_face(cell.camera, seen, bare, median_depth(bare)) is None
