@@ -2,7 +2,8 @@
 
 An episode starts with an empty table (its scenery and distractors) and ``n`` objects that appear one
 at a time at random moments (``ARRIVAL_S`` apart, in simulated time), each where a person would put it:
-somewhere free in the work area, not under the robot's hand, dropped from a few centimetres with a
+somewhere free in the work area, neither under the robot's hand nor on its way back to the handover pose
+(where the person stands, and sees the arm coming), dropped from 1-3 cm with a
 random yaw -- whatever the robot is doing then (:meth:`grasp.cell.Cell.at`). One of them is slid
 instead: pushed across the table toward the work area's centre at 0.6-0.9 m/s, from 4-9 cm out, along a
 free path, so that friction stops it about where a placed object would have stood.
@@ -19,9 +20,11 @@ A look that moves nothing -- no depth on any face at rest (a glossy lid, a face 
 or no reachable grasp on any -- is not an attempt. The robot watches afresh (a new window of 10 frames)
 and looks again; a face seen in ``MAX_LOOKS`` such looks is given up: it is no longer offered for a
 grasp, and its miss is one row of the look's failure class (*pose error* or *unreachable*, "in 3
-looks"). A face that moves (bumped by the arm) is a new face. An episode ends when every object has
-appeared and the table is clear (or holds only faces given up), after ``n + 4`` attempts that moved the
-arm, or at ``MAX_EPISODE_S``.
+looks"). A face that moves (bumped by the arm) is a new face. Once every object has appeared and the
+stream shows nothing at rest, the robot makes a still look as in clutter, in which a face found only
+under the detector's thresholds is a guess it may grasp (a box the colour of the table); an episode ends
+when that look moves nothing, when the table is clear, after ``n + 4`` attempts that moved the arm, or at
+``MAX_EPISODE_S``.
 
 Measured: the share of the objects that appeared which were delivered.
 """
@@ -34,14 +37,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from detector.tracking import WINDOW, Tracker
-from grasp.cell import OBJECT_FRICTION, TABLE_FRICTION, Cell, SimObject
+from grasp.cell import HOME_Q, OBJECT_FRICTION, TABLE_FRICTION, Cell, SimObject
 from grasp.clutter import footprint, yawed
 from grasp.perception import Seen, capture_stream
 from grasp.scenery import Scenery
 from grasp.camera import CellLighting
 from grasp.trials import (Attempt, Look, Recorder, attempt_pick, failed_spots, glossy, in_place, moved,
                           place_distractors, rest_poses, tipping_angle_deg)
-from synthgen.geometry import convex_overlap, ellipse_to_polygon, rbox_iou
+from synthgen.geometry import convex_overlap, ellipse_to_polygon, rbox_iou, segment_distances
 
 EPISODES = 4
 OBJECTS_PER_EPISODE = 10
@@ -54,9 +57,14 @@ WATCH_HZ = 10.0            # frames a second while watching
 # detector's boxes of a still object may jitter; that jitter is not yet measured.
 REST_PX = 2.0
 MAX_EPISODE_S = 400.0
-HAND_CLEARANCE = 0.15      # m: nobody puts an object down under the robot's hand
+HAND_CLEARANCE = 0.15      # m: nobody puts an object down this close to the hand's way to the handover pose
 SLIDE_SPEED = (0.6, 0.9)   # m/s
-MIN_SLIDE_TIPPING_DEG = 25.0  # only objects this steady are slid (a tall tube would tip over)
+DROP_HEIGHT = (0.01, 0.03)  # m. Not up to 5 cm: the energy drink (5.4 cm wide, 13.6 tall) fell over in every drop
+#                             from 5 cm onto the bare table, in none from 3 cm (`python -m bench feed`)
+# Only objects this steady are slid. The friction angle is 26 deg (atan 0.8 x 0.6), but the push tips cans well
+# above it: on the bare table the soup can (33.6 deg) tipped over in 5 of 9 slides at 0.6-0.9 m/s, the coffee cup
+# (36.1 deg) in 1 of 9 (`python -m bench feed`).
+MIN_SLIDE_TIPPING_DEG = 40.0
 PUSH_AFTER_S = 0.3         # the slid object is pushed this long after it is set down
 MAX_LOOKS = 3              # looks that move nothing, seeing a face at rest, before that face is given up
 
@@ -83,11 +91,12 @@ class Person:
     rng: np.random.Generator
     slid: int                      # index of the object that is slid rather than put down
     appeared: list[int] = field(default_factory=list)   # body ids, in order
+    slid_put_down: bool = False    # whether the slid object found a place
     failed: int = 0                # objects for which no free place was found
 
     def put_down(self, cell: Cell, k: int) -> None:
         obj = self.objects[k]
-        hand = cell.tcp_pose()[:2, 3]
+        way = way_to_handover(cell)
         taken = [footprint(p.obj.primitive, cell.object_pose(u)) for u, p in cell.placed.items()]
         taken += [ellipse_to_polygon([*cell.client.getBasePositionAndOrientation(d)[0][:2], 2 * r, 2 * r, 0.0], n=16)
                   for d, r in ((d, cell.distractors[d].radius) for d in cell.distractors)]
@@ -106,20 +115,32 @@ class Person:
                 T = yawed(T_rest, yaw, xy - stop * direction)
             path = [T] if k != self.slid else [yawed(T_rest, yaw, xy - f * stop * direction)
                                                  for f in np.linspace(0.0, 1.0, 8)]  # the slide's way, clear too
-            if np.linalg.norm(T[:2, 3] - hand) < HAND_CLEARANCE or any(
+            if _distance_to_path(T[:2, 3], way) < HAND_CLEARANCE or any(
                     convex_overlap(_grown(footprint(obj.primitive, P), 0.03), t) for P in path for t in taken):
                 continue
             if not in_place(cell, obj, yawed(T_rest, yaw, xy)):
                 continue
-            T[2, 3] += 0.002 if k == self.slid else self.rng.uniform(0.02, 0.05)
+            T[2, 3] += 0.002 if k == self.slid else self.rng.uniform(*DROP_HEIGHT)
             uid = cell.add_object(obj, T, glossy=glossy(obj, self.rng))
             if k == self.slid:  # set down first: pushed in mid-drop, the landing's friction would tip it
                 push = [*(speed * direction), 0.0]
                 cell.at(cell.sim_time + PUSH_AFTER_S,
                         lambda c: c.client.resetBaseVelocity(uid, push, [0.0, 0.0, 0.0]) if uid in c.placed else None)
             self.appeared.append(uid)
+            self.slid_put_down |= k == self.slid
             return
         self.failed += 1
+
+
+def way_to_handover(cell: Cell, n: int = 16) -> np.ndarray:
+    """The hand's xy (n, 2) along its move from where it is to the handover pose: a joint-space move
+    (:func:`grasp.motion.move_joints`), so an arc around the robot's base, not a straight line."""
+    q0 = cell.arm_q()
+    return np.array([cell.tcp_fk(q0 + t * (HOME_Q - q0))[:2, 3] for t in np.linspace(0.0, 1.0, n)])
+
+
+def _distance_to_path(xy: np.ndarray, path: np.ndarray) -> float:
+    return min(float(segment_distances(xy[None], a, b)[0]) for a, b in zip(path[:-1], path[1:]))
 
 
 def _grown(convex: np.ndarray, margin: float) -> np.ndarray:
@@ -218,8 +239,16 @@ def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, dep
             break  # all appeared and all taken
         look = watcher.look(cell, max_s=max(2.0, last_arrival - cell.sim_time + 2.0))
         if look is None:
-            if not cell.events:
-                break  # everything has appeared; what is left never comes to rest in view
+            if cell.events:
+                continue
+            # Everything has appeared and the stream sees nothing at rest: a still look, whose faces found only
+            # under the thresholds may be grasped (as in clutter), before what is left is left.
+            a = attempt_pick(cell, perception, depth_noise, rng, recorder, "feed", episode, "feed", len(attempts),
+                             failed_spots(attempts))
+            if not moved(a):
+                break
+            attempts.append(a)
+            watcher.depths.clear()
             continue
         a = attempt_pick(cell, perception, depth_noise, rng, recorder, "feed", episode, "feed", len(attempts),
                          failed_spots(attempts), look)
@@ -230,8 +259,8 @@ def run_feed(cell: Cell, objects: list[SimObject], episode: int, perception, dep
             attempts += [replace(a, attempt=len(attempts) + i, detail=f"{a.detail} in {MAX_LOOKS} looks")
                          for i, _ in enumerate(watcher.fruitless_look(look))]
     slid = objects[person.slid].name if person.slid >= 0 else "-"
-    slid_uid = person.appeared[person.slid] if 0 <= person.slid < len(person.appeared) else None
+    # By name, not body id: pybullet gives a removed (delivered) body's id to the next one added; an episode's
+    # objects are distinct when the protocol has as many as an episode puts down (feed_plan).
     return attempts, {"appeared": len(person.appeared), "delivered": sum(a.success for a in attempts),
                       "not_placed": person.failed, "left_on_table": len(cell.placed), "slid_object": slid,
-                      "slid_delivered": slid_uid is not None and slid_uid not in cell.placed
-                      and any(a.success and a.object == slid for a in attempts)}
+                      "slid_delivered": person.slid_put_down and any(a.success and a.object == slid for a in attempts)}

@@ -1,10 +1,12 @@
-"""The feed (handover) loop: looks that move nothing use up no grasp attempt, and a grasp spot that failed
-is taken last, as in dense clutter."""
+"""The feed (handover) loop: looks that move nothing use up no grasp attempt, a grasp spot that failed
+is taken last, as in dense clutter, and the person keeps clear of the arm's way."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from grasp import cell as cl
-from grasp import feed
+from grasp import feed, motion
 from grasp.perception import OraclePerception
 from grasp.trials import Recorder, moved
 from grasp_fixtures import _cache, cell  # noqa: F401 (pytest fixtures)
@@ -36,3 +38,18 @@ def test_the_next_attempt_takes_a_fresh_face_before_the_spot_that_failed(cell, m
     assert first.object == "heavy" and not first.success, first
     assert second.object == "box" and second.success, second
     assert abs(second.grasp_x_m - first.grasp_x_m) + abs(second.grasp_y_m - first.grasp_y_m) > 0.03
+
+
+def test_nobody_puts_an_object_down_on_the_hands_way_back_to_the_handover_pose(cell):
+    # The hand is low over the table's far corner, about to swing back to the person (an arc around the
+    # robot's base): the tall boxes put down meanwhile keep clear of its whole way, so the move touches none.
+    box = cl.primitive_object("post", "box", (0.06, 0.06, 0.20), (40, 60, 200))
+    cell.reset()
+    cell.set_arm(cell.solve_ik(cl.top_down_tcp(np.array([0.60, 0.18, 0.12]), 0.0), cl.HOME_Q))
+    person = feed.Person([box] * 8, np.random.default_rng(0), slid=-1)
+    for k in range(8):
+        person.put_down(cell, k)
+    assert len(person.appeared) >= 3
+    log = motion.ContactLog()
+    motion.move_joints(cell, cl.HOME_Q, log, "carry")
+    assert not log.collided(), log.describe(cell)
