@@ -2,7 +2,9 @@
 
 1. Depth of the face: in each frame the median of the valid depth pixels near the face's centre pixel
    (inside the face), then the median over the frames that have one -- robust to holes and outliers.
-   If no frame has depth near the centre, the valid pixels anywhere inside the face are used.
+   If no frame has depth near the centre, the valid pixels anywhere inside the face are used; for an
+   ellipse whose centre no frame has depth for and which gives no height above the table that way (a
+   glossy lid mirroring the light into the lens), the height comes from its can's wall (:func:`top_from_wall`).
 2. The centre pixel and that depth give a point on the top face; its height fixes the top plane.
    Casting the face's outline (rbox corners, or the ellipse as a polygon) onto that plane gives the
    face in the world without perspective bias: its area centroid is the grasp centre (the ellipse
@@ -17,11 +19,14 @@
 4. Yaw: boxes close across the shorter side (two wrist turns, or four for a square face), at the centre or
    off it along the long side (:func:`grasp_offsets`); cylinders try twelve yaws through the axis. For
    each, the fingertips go half the way down from the top to what lies under the finger pads
-   (:func:`grasp_room`: the table, or the lower box of a stack), and the candidate is scored by the free
-   space around its pads, palm and wrist (clear or not), then by nearness to the centre, then by how far the
-   arm has to turn from its rest posture; candidates without IK solutions for pre-grasp, grasp and lift are
-   dropped, and so are those whose wrist links would hit something at the grasp (:func:`arm_clearance`): a
-   face with no candidate left is not grasped at all.
+   (:func:`grasp_room`: the table, or the lower box of a stack), or only ``SHALLOW_GRIP`` down, and the
+   candidate is scored by the free space around its pads, palm and wrist (clear or not), then by nearness to
+   the centre, then by the free space, the usual grip first, then by how far the arm has to turn from its
+   rest posture; candidates without IK solutions for pre-grasp, grasp and lift are dropped, and so are those
+   whose wrist links would hit something at the grasp (:func:`arm_clearance`). The pre-grasp and the lift
+   are raised until the arcs to and from the home posture pass over what the depth shows (:func:`clear_way`),
+   and the lift clears the tallest neighbour (:func:`tallest_neighbour`). A face with no candidate left is
+   not grasped at all.
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ MIN_TIP_HEIGHT = 0.010    # m above the table
 OPENING_MARGIN = 0.020    # m of free travel per finger beyond the object's width
 PRE_GRASP_HEIGHT = 0.08   # m above the tallest nearby top
 LIFT_HEIGHT = 0.15        # m
+CARRY_MARGIN = 0.02       # m: on its way home the carried object passes this far above what the depth shows
+GRIPPER_REACH = 0.095     # m: the gripper's footprint about the TCP (the palm's half-diagonal), on the approach
 ENOUGH_CLEARANCE = 0.02   # m: beyond this, more free space around the fingers does not make a grasp better
 MIN_CLEARANCE = 0.005     # m: less, and a finger may graze what the camera sees only from one side
 MIN_GRIP = 0.015          # m of the object's height the pads must hold
@@ -427,8 +434,10 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
     the shallow one, then by how far the arm turns from its rest posture. Why a shallow grip: in a pile the
     depth shows the tops, not what lies under an overhang (a box lying across two others), and the deeper the
     fingers go beside such a box, the more of that hidden room they need. IK is solved
-    best-ranked first, a solution whose pads, palm or wrist links (:func:`arm_clearance`) would hit something
-    is dropped, and the first rank with a solution left is the plan.
+    best-ranked first, a solution whose pads, palm or wrist links (:func:`arm_clearance`) would hit something,
+    is dropped, the pre-grasp and the lift are raised until the approach from the home posture and the carry
+    back to it pass over what the depth shows (:func:`clear_way`), and the first rank with a solution left is
+    the plan.
     """
     g = cell.gripper
     if face.width > g.stroke - 0.01:
@@ -450,6 +459,8 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
             for shallower, (tip_z, free) in enumerate([usual] + ([shallow] if shallow[0] > usual[0] else [])):
                 rank = (free >= MIN_CLEARANCE, -abs(offset), min(free, ENOUGH_CLEARANCE), -shallower)
                 candidates.setdefault(rank, []).append((yaw, offset, tip_z, free))
+    carried_past = heights.points[~_own(face, heights.points, RIM_MARGIN)]  # less its own rim, as to the lift
+    reach = float(np.hypot(face.length, face.width) / 2)  # the carried object fills this circle about its centre
     blocked = False
     for rank in sorted(candidates, reverse=True):
         solved = []
@@ -457,21 +468,63 @@ def plan_grasp(cell: Cell, face: Face3D, heights: HeightMap) -> GraspPlan | str:
             lift_z = tip_z + max(LIFT_HEIGHT, tallest_other + 0.05)  # the object's bottom clears its neighbours
             centre = face.centre_world[:2] + offset * np.array([-np.sin(yaw), np.cos(yaw)])
             T = top_down_tcp(np.array([*centre, tip_z]), yaw)
-            q_pre = cell.solve_ik(_at(T, pre_z), HOME_Q)
-            q_grasp = None if q_pre is None else cell.solve_ik(T, q_pre)
-            q_lift = None if q_grasp is None else cell.solve_ik(_at(T, lift_z), q_grasp)
-            if q_lift is None:
+            approach = clear_way(cell, T, pre_z, HOME_Q, heights.points, GRIPPER_REACH, 0.0, to_home=False)
+            q_grasp = None if isinstance(approach, str) else cell.solve_ik(T, approach[1])
+            carried = reach + float(np.hypot(*(centre - face.centre_world[:2])))  # about the TCP, off-centre too
+            lifted = ("unreachable" if q_grasp is None else  # the carried object hangs from the grip to the table
+                      clear_way(cell, T, lift_z, q_grasp, carried_past, carried, tip_z, to_home=True))
+            if approach == "unreachable" or lifted == "unreachable":
                 continue
             free = min(free, arm_clearance(q_grasp, obstacles))
-            if free < 0:
+            if free < 0 or "blocked" in (approach, lifted):
                 blocked = True
                 continue
+            (pre, q_pre), (lift_z, q_lift) = approach, lifted
             solved.append((float(np.sum(np.abs(q_pre - HOME_Q))),
-                           GraspPlan(face, float(yaw), float(opening), T, float(pre_z), float(lift_z), float(free),
+                           GraspPlan(face, float(yaw), float(opening), T, float(pre), float(lift_z), float(free),
                                      q_pre, q_grasp, q_lift)))
         if solved:
             return min(solved, key=lambda s: s[0])[1]
     return "blocked" if blocked else "unreachable"
+
+
+def _raise_for_way(cell: Cell, q_from: np.ndarray, q_to: np.ndarray, points: np.ndarray, reach: float,
+                   hang: float, movable_end: int) -> float:
+    """How far (m) to raise one end (``movable_end`` 0: the start, 1: the end) of the joint-space move from
+    ``q_from`` to ``q_to`` for what hangs ``hang`` below the TCP, within ``reach`` of it, to pass
+    ``CARRY_MARGIN`` above ``points``; 0 when it does. Along the move the TCP's height follows a raised end by
+    about the share of the way it is from the other end."""
+    raise_by = 0.0
+    ts = np.linspace(0.0, 1.0, 16)
+    for t in ts[1:] if movable_end else ts[:-1]:  # not the fixed end: the home posture, high above the table
+        tcp = cell.tcp_fk(q_from + t * (q_to - q_from))[:3, 3]
+        near = points[np.hypot(*(points[:, :2] - tcp[:2]).T) < reach + CARRY_MARGIN]
+        if len(near):
+            deficit = float(near[:, 2].max()) + CARRY_MARGIN - (tcp[2] - hang)
+            raise_by = max(raise_by, deficit / (t if movable_end else 1.0 - t))
+    return raise_by
+
+
+def clear_way(cell: Cell, T: np.ndarray, z: float, q_ref: np.ndarray, points: np.ndarray, reach: float,
+              hang: float, to_home: bool) -> tuple[float, np.ndarray] | str:
+    """(height, joint angles) of the TCP above ``T`` from which the joint-space move to the home posture
+    (``to_home``: the carry) or from it (the approach) passes clear of ``points`` (:func:`_raise_for_way`);
+    "unreachable" when ``z`` itself is out of reach, "blocked" when no height in reach is clear.
+
+    Why: those moves are arcs around the robot's base, while the lift and the pre-grasp height clear only what
+    stands within 25 cm of the face; a can carried from the far corner swept through a tall box beside its
+    way home.
+    """
+    for raised in range(4):
+        q = cell.solve_ik(_at(T, z), q_ref)
+        if q is None:
+            return "blocked" if raised else "unreachable"
+        raise_by = (_raise_for_way(cell, q, HOME_Q, points, reach, hang, 0) if to_home
+                    else _raise_for_way(cell, HOME_Q, q, points, reach, hang, 1))
+        if raise_by <= 0.0:
+            return z, q
+        z += raise_by + 0.005
+    return "blocked"
 
 
 def arm_clearance(q: np.ndarray, obstacles: np.ndarray) -> float:

@@ -12,7 +12,7 @@ import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import (LIFT_HEIGHT, MIN_CLEARANCE, MIN_REFIT_SHARE, OPENING_MARGIN, SHALLOW_GRIP, HeightMap,
+from grasp.grasp_pose import (CARRY_MARGIN, LIFT_HEIGHT, MIN_CLEARANCE, MIN_REFIT_SHARE, OPENING_MARGIN, SHALLOW_GRIP, HeightMap,
                               arm_clearance, grasp_room, locate_face, median_depth, plan_grasp, tallest_neighbour)
 from grasp.perception import (Label, OraclePerception, Seen, capture_stream, face_polygon_px, oracle_labels,
                               polygon_mask)
@@ -356,3 +356,27 @@ def test_a_lid_with_no_depth_is_located_from_its_cans_wall(cell, size, xy):
     walled = polygon_mask(lid.shape, face_polygon_px(Seen("ellipse", rbox * [1, 1, 3, 3, 1], 1.0, 10)))
     bare = tuple(np.where(walled, 0.0, d) for d in stream.depth_m)  # no wall either: no height to be had
     assert locate_face(cell.camera, seen, bare, median_depth(bare)) is None
+
+
+def test_the_approach_and_the_lift_clear_a_tall_block_beside_the_arms_way_home(cell):
+    # A can in the table's far corner; a block 25 cm tall (too wide to grasp) stands 30 cm from it, beyond what
+    # the pre-grasp height and the lift look at (25 cm), but on the arc the arm sweeps around its base between
+    # the home posture and the can. The approach passes over the block, the lift goes high enough for the can's
+    # bottom to pass over it on the way back, and nothing is touched.
+    can = cl.primitive_object("can", "cylinder", (0.033, 0.10))
+    block = cl.primitive_object("block", "box", (0.15, 0.15, 0.25), (200, 60, 40))
+    cell.reset()
+    c = _place(cell, can, (0.60, 0.18))
+    _place(cell, block, (0.55, -0.20))
+    cell.settle(0.3)
+    face, heights = _seen_exactly(cell, c)
+    plan = plan_grasp(cell, face, heights)
+    assert not isinstance(plan, str), plan
+    way = [cell.tcp_fk(plan.q_lift + t * (cl.HOME_Q - plan.q_lift))[:3, 3] for t in np.linspace(0.0, 1.0, 64)]
+    over = [p for p in way if abs(p[0] - 0.55) < 0.075 + 0.033 and abs(p[1] + 0.20) < 0.075 + 0.033]
+    assert over  # the way does pass over the block
+    hang = plan.T_world_tcp[2, 3]  # the can's bottom is this far below the TCP
+    assert all(p[2] - hang > 0.25 + CARRY_MARGIN - 1e-3 for p in over), (over, hang)
+    picked = attempt_pick(cell, OraclePerception(), "none", np.random.default_rng(1), Recorder(None), "clutter", 0,
+                          "mixed", 0)
+    assert picked.success and picked.object == "can", picked
