@@ -4,7 +4,8 @@ An episode starts with an empty table (its scenery and distractors) and ``n`` ob
 at a time at random moments (``ARRIVAL_S`` apart, in simulated time), each where a person would put it:
 somewhere free in the work area, neither under the robot's hand nor on its way back to the handover pose
 (where the person stands, and sees the arm coming), dropped from 1-3 cm with a
-random yaw -- whatever the robot is doing then (:meth:`grasp.cell.Cell.at`). One of them is slid
+random yaw -- whatever the robot is doing then (:meth:`grasp.cell.Cell.at`); with no such place free, the
+person waits (``WAIT_S``) and tries again. One of them is slid
 instead: pushed across the table toward the work area's centre at 0.6-0.9 m/s, from 4-9 cm out, along a
 free path, so that friction stops it about where a placed object would have stood.
 
@@ -57,7 +58,8 @@ WATCH_HZ = 10.0            # frames a second while watching
 # detector's boxes of a still object may jitter; that jitter is not yet measured.
 REST_PX = 2.0
 MAX_EPISODE_S = 400.0
-HAND_CLEARANCE = 0.15      # m: nobody puts an object down this close to the hand's way to the handover pose
+HAND_CLEARANCE = 0.15      # m: nobody puts an object's outline this close to the hand's way to the handover pose
+WAIT_S, MAX_WAITS = 2.0, 15  # with no free place, the person tries again this much later, up to this many times
 SLIDE_SPEED = (0.6, 0.9)   # m/s
 DROP_HEIGHT = (0.01, 0.03)  # m. Not up to 5 cm: the energy drink (5.4 cm wide, 13.6 tall) fell over in every drop
 #                             from 5 cm onto the bare table, in none from 3 cm (`python -m bench feed`)
@@ -92,7 +94,8 @@ class Person:
     slid: int                      # index of the object that is slid rather than put down
     appeared: list[int] = field(default_factory=list)   # body ids, in order
     slid_put_down: bool = False    # whether the slid object found a place
-    failed: int = 0                # objects for which no free place was found
+    failed: int = 0                # objects for which no free place was found, however long the person waited
+    waits: dict[int, int] = field(default_factory=dict)  # how often each object's person waited for a place
 
     def put_down(self, cell: Cell, k: int) -> None:
         obj = self.objects[k]
@@ -115,8 +118,9 @@ class Person:
                 T = yawed(T_rest, yaw, xy - stop * direction)
             path = [T] if k != self.slid else [yawed(T_rest, yaw, xy - f * stop * direction)
                                                  for f in np.linspace(0.0, 1.0, 8)]  # the slide's way, clear too
-            if _distance_to_path(T[:2, 3], way) < HAND_CLEARANCE or any(
-                    convex_overlap(_grown(footprint(obj.primitive, P), 0.03), t) for P in path for t in taken):
+            outlines = [footprint(obj.primitive, P) for P in path]
+            if min(_distance_to_path(o, way) for o in outlines) < HAND_CLEARANCE or any(
+                    convex_overlap(_grown(o, 0.03), t) for o in outlines for t in taken):
                 continue
             if not in_place(cell, obj, yawed(T_rest, yaw, xy)):
                 continue
@@ -129,7 +133,11 @@ class Person:
             self.appeared.append(uid)
             self.slid_put_down |= k == self.slid
             return
-        self.failed += 1
+        self.waits[k] = self.waits.get(k, 0) + 1  # no free place now: wait for the arm to move away, or a grasp
+        if self.waits[k] <= MAX_WAITS:
+            cell.at(cell.sim_time + WAIT_S, lambda c: self.put_down(c, k))
+        else:
+            self.failed += 1
 
 
 def way_to_handover(cell: Cell, n: int = 16) -> np.ndarray:
@@ -139,8 +147,14 @@ def way_to_handover(cell: Cell, n: int = 16) -> np.ndarray:
     return np.array([cell.tcp_fk(q0 + t * (HOME_Q - q0))[:2, 3] for t in np.linspace(0.0, 1.0, n)])
 
 
-def _distance_to_path(xy: np.ndarray, path: np.ndarray) -> float:
-    return min(float(segment_distances(xy[None], a, b)[0]) for a, b in zip(path[:-1], path[1:]))
+def _distance_to_path(outline: np.ndarray, path: np.ndarray) -> float:
+    """The smallest distance (m) from a convex outline (M, 2) to a path (n, 2), up to a fifth of its longest edge
+    (the edges are sampled; a path through the outline's middle is not looked for: the object is smaller than
+    the clearance)."""
+    ends = np.roll(outline, -1, axis=0)
+    edges = (outline[:, None] + np.linspace(0.0, 1.0, 5, endpoint=False)[None, :, None] * (ends - outline)[:, None])
+    edges = edges.reshape(-1, 2)
+    return min(float(segment_distances(edges, a, b).min()) for a, b in zip(path[:-1], path[1:]))
 
 
 def _grown(convex: np.ndarray, margin: float) -> np.ndarray:

@@ -53,3 +53,23 @@ def test_nobody_puts_an_object_down_on_the_hands_way_back_to_the_handover_pose(c
     log = motion.ContactLog()
     motion.move_joints(cell, cl.HOME_Q, log, "carry")
     assert not log.collided(), log.describe(cell)
+
+
+def test_with_no_free_place_the_person_waits_and_puts_the_object_down_later(cell):
+    # A tray covers the whole work area: no free place for the can. The person waits and tries again; once
+    # the tray is gone the can appears, and it is counted as put down, not as failed.
+    tray = cl.primitive_object("tray", "box", (0.34, 0.50, 0.01), (40, 60, 200))
+    can = cl.primitive_object("can", "cylinder", (0.033, 0.10))
+    cell.reset()
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, 0.0]
+    tray_uid = cell.add_object(tray, T)
+    person = feed.Person([can], np.random.default_rng(0), slid=-1)
+    person.put_down(cell, 0)
+    assert not person.appeared and person.waits == {0: 1} and person.failed == 0
+    cell.settle(feed.WAIT_S + 0.1)  # tried again: still no place
+    assert not person.appeared and person.waits == {0: 2}
+    cell.remove_object(tray_uid)
+    cell.settle(feed.WAIT_S + 0.1)
+    assert len(person.appeared) == 1 and person.failed == 0
+    assert cell.placed[person.appeared[0]].obj.name == "can"
