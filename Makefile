@@ -84,8 +84,9 @@ bench-ablation: train-data
 ## table top, light and distractors each, as the trials draw them), then CELL_IMAGES scene-mode images of the demo
 ## library standing on those tables and seen from that camera, then `synthgen train` with its defaults. Against
 ## `make train`'s recipe (demo backgrounds, paste mode; both trained in one process for 40 minutes) it delivered 114
-## of 120 single objects against 102 and 14 of 20 clutter piles against 7; with the planner mended since, 118 and 17
-## (bench/GRASP.md). Re-running resumes the render and the training.
+## of 120 single objects against 102 and 14 of 20 clutter piles against 7; with the planner mended since (protocol
+## 7, ZED-like depth), 118, 20 of 20 and 40 of 40 fed objects, on an unchosen seed 117, 18 and 40 (bench/GRASP.md).
+## Re-running resumes the render and the training.
 CELL_VIEWS ?= 48
 CELL_IMAGES ?= 3000
 cell-data: setup
