@@ -148,9 +148,8 @@ def way_to_handover(cell: Cell, n: int = 16) -> np.ndarray:
 
 
 def _distance_to_path(outline: np.ndarray, path: np.ndarray) -> float:
-    """The smallest distance (m) from a convex outline (M, 2) to a path (n, 2), up to a fifth of its longest edge
-    (the edges are sampled; a path through the outline's middle is not looked for: the object is smaller than
-    the clearance)."""
+    """The smallest distance (m) from a convex outline (M, 2) to a path (n, 2), from five points on each of the
+    outline's edges (a path across the outline is not looked for: the clearance is larger than an object)."""
     ends = np.roll(outline, -1, axis=0)
     edges = (outline[:, None] + np.linspace(0.0, 1.0, 5, endpoint=False)[None, :, None] * (ends - outline)[:, None])
     edges = edges.reshape(-1, 2)
