@@ -40,6 +40,7 @@ import numpy as np
 from detector.tracking import WINDOW, Tracker
 from grasp.cell import HOME_Q, OBJECT_FRICTION, TABLE_FRICTION, Cell, SimObject
 from grasp.clutter import footprint, yawed
+from grasp.motion import tcp_path
 from grasp.perception import Seen, capture_stream
 from grasp.scenery import Scenery
 from grasp.camera import CellLighting
@@ -140,11 +141,9 @@ class Person:
             self.failed += 1
 
 
-def way_to_handover(cell: Cell, n: int = 16) -> np.ndarray:
-    """The hand's xy (n, 2) along its move from where it is to the handover pose: a joint-space move
-    (:func:`grasp.motion.move_joints`), so an arc around the robot's base, not a straight line."""
-    q0 = cell.arm_q()
-    return np.array([cell.tcp_fk(q0 + t * (HOME_Q - q0))[:2, 3] for t in np.linspace(0.0, 1.0, n)])
+def way_to_handover(cell: Cell) -> np.ndarray:
+    """The hand's xy (n, 2) along its move from where it is to the handover pose (:func:`grasp.motion.tcp_path`)."""
+    return tcp_path(cell, cell.arm_q(), HOME_Q)[:, :2]
 
 
 def _distance_to_path(outline: np.ndarray, path: np.ndarray) -> float:

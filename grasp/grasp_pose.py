@@ -38,6 +38,7 @@ import numpy as np
 
 from grasp import ur5
 from grasp.cell import HOME_Q, Cell, top_down_tcp
+from grasp.motion import tcp_path
 from grasp.perception import Seen, face_polygon_px, polygon_mask
 from synthgen.geometry import (deproject_points, polygon_area, polygon_iou, polygon_to_rbox, ray_plane_points,
                                rbox_to_polygon, segment_distances)
@@ -494,10 +495,13 @@ def _raise_for_way(cell: Cell, q_from: np.ndarray, q_to: np.ndarray, points: np.
     ``q_from`` to ``q_to`` for what hangs ``hang`` below the TCP, within ``reach`` of it, to pass
     ``CARRY_MARGIN`` above ``points``; 0 when it does. Along the move the TCP's height follows a raised end by
     about the share of the way it is from the other end."""
+    way = tcp_path(cell, q_from, q_to)
+    ts = np.linspace(0.0, 1.0, len(way))
+    keep = slice(1, None) if movable_end else slice(None, -1)  # not the fixed end: the home posture, high up
+    way, ts = way[keep], ts[keep]
+    points = points[points[:, 2] > way[:, 2].min() - hang - CARRY_MARGIN]  # only these can be in the way
     raise_by = 0.0
-    ts = np.linspace(0.0, 1.0, 16)
-    for t in ts[1:] if movable_end else ts[:-1]:  # not the fixed end: the home posture, high above the table
-        tcp = cell.tcp_fk(q_from + t * (q_to - q_from))[:3, 3]
+    for t, tcp in zip(ts, way):
         near = points[np.hypot(*(points[:, :2] - tcp[:2]).T) < reach + CARRY_MARGIN]
         if len(near):
             deficit = float(near[:, 2].max()) + CARRY_MARGIN - (tcp[2] - hang)

@@ -83,6 +83,12 @@ def move_joints(cell: Cell, q_goal: np.ndarray, log: ContactLog, phase: str, spe
     _hold(cell, q_goal, log, phase)
 
 
+def tcp_path(cell: Cell, q_from: np.ndarray, q_to: np.ndarray, n: int = 16) -> np.ndarray:
+    """The TCP's positions (n, 3) along :func:`move_joints` from ``q_from`` to ``q_to``, ends included: a
+    joint-space move sweeps an arc around the robot's base, not a straight line."""
+    return np.array([cell.tcp_fk(q_from + t * (q_to - q_from))[:3, 3] for t in np.linspace(0.0, 1.0, n)])
+
+
 def move_linear(cell: Cell, T_goal: np.ndarray, log: ContactLog, phase: str, speed: float = TOOL_SPEED) -> bool:
     """Straight-line TCP move (constant orientation) to ``T_goal``; False if IK fails on the way.
 
