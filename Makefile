@@ -85,7 +85,8 @@ bench-ablation: train-data
 ## library standing on those tables and seen from that camera, then `synthgen train` with its defaults. Against
 ## `make train`'s recipe (demo backgrounds, paste mode; both trained in one process for 40 minutes) it delivered 114
 ## of 120 single objects against 102 and 14 of 20 clutter piles against 7; with the planner mended since (protocol
-## 7, ZED-like depth), 118, 20 of 20 and 40 of 40 fed objects, on an unchosen seed 117, 18 and 40 (bench/GRASP.md).
+## 7, ZED-like depth), 118, 20 of 20 and 40 of 40 fed objects, on an unchosen seed 117, 18 and 40; this target
+## from a clean clone (its detector trained here in two processes) 118, 18 of 20 and 38 of 40 (bench/GRASP.md).
 ## Re-running resumes the render and the training.
 CELL_VIEWS ?= 48
 CELL_IMAGES ?= 3000
