@@ -219,13 +219,13 @@ def render_report(summaries: list[dict], notes: list[str], left_out: list[str] =
              "rbox angle error (`grasp.grasp_pose.refit_top_face`; the detection is kept when depth shows "
              "too little); a `-norefit` setting keeps the perceived outline instead, to show what the detector "
              "alone contributes; a can's lid with no depth (glossy) takes its height from the can's wall. "
-             "The planner keeps fingers, palm and wrist links clear of every point the depth "
-             "shows, grasps a box off-centre or less deep when no usual grasp is clear, raises the approach "
-             "and the lift until the arm's arcs to and from the handover pose pass over everything the depth "
-             "shows, and tries no grasp that would hit (`grasp.grasp_pose.plan_grasp`). Detector score thresholds are chosen by `synthgen grasp "
-             "tune` on tuning seeds whose scenes are never evaluated (each setting below names its seeds); a face "
-             "found only under them is grasped when no confident face can be, and its attempt's detail says "
-             "\"a guess\".",
+             "The planner keeps fingers, palm and wrist links clear of every point the depth shows, grasps a "
+             "box off-centre or less deep when no usual grasp is clear, raises the approach and the lift until "
+             "the arm's arcs to and from the handover pose pass over everything the depth shows, and tries no "
+             "grasp that would hit (`grasp.grasp_pose.plan_grasp`). Detector score thresholds are chosen by "
+             "`synthgen grasp tune` on tuning seeds whose scenes are never evaluated (each setting below names "
+             "its seeds); a face found only under them is grasped when no confident face can be, and its "
+             "attempt's detail says \"a guess\".",
              "",
              "## Summary beside the paper", ""]
     rows = [("paper (real cell)", f"{PAPER['single_trials']} picks", "-",

@@ -12,8 +12,10 @@ import pytest
 
 from grasp import cell as cl
 from grasp.clutter import footprint
-from grasp.grasp_pose import (CARRY_MARGIN, LIFT_HEIGHT, MIN_CLEARANCE, MIN_REFIT_SHARE, OPENING_MARGIN, SHALLOW_GRIP, HeightMap,
-                              arm_clearance, grasp_room, locate_face, median_depth, plan_grasp, tallest_neighbour)
+from grasp.grasp_pose import (CARRY_MARGIN, LIFT_HEIGHT, MIN_CLEARANCE, MIN_REFIT_SHARE, OPENING_MARGIN, SHALLOW_GRIP,
+                              HeightMap, arm_clearance, grasp_room, locate_face, median_depth, plan_grasp,
+                              tallest_neighbour)
+from grasp.motion import tcp_path
 from grasp.perception import (Label, OraclePerception, Seen, capture_stream, face_polygon_px, oracle_labels,
                               polygon_mask)
 from grasp.scenery import Scenery, distractor_meshes
@@ -372,7 +374,7 @@ def test_the_approach_and_the_lift_clear_a_tall_block_beside_the_arms_way_home(c
     face, heights = _seen_exactly(cell, c)
     plan = plan_grasp(cell, face, heights)
     assert not isinstance(plan, str), plan
-    way = [cell.tcp_fk(plan.q_lift + t * (cl.HOME_Q - plan.q_lift))[:3, 3] for t in np.linspace(0.0, 1.0, 64)]
+    way = tcp_path(cell, plan.q_lift, cl.HOME_Q, 64)  # four times the planner's samples
     over = [p for p in way if abs(p[0] - 0.55) < 0.075 + 0.033 and abs(p[1] + 0.20) < 0.075 + 0.033]
     assert over  # the way does pass over the block
     hang = plan.T_world_tcp[2, 3]  # the can's bottom is this far below the TCP
