@@ -178,7 +178,7 @@ def test_shadows_darken_the_photo_under_objects_and_nowhere_far(tmp_path):
     config = RenderConfig(meshes=library, backgrounds=photos, out=tmp_path / "out", mode="scene", camera="custom",
                           width=320, height=240, fx=300.0, distance="0.6:0.6", elevation="80:90",
                           objects_per_image=(1, 1), augment=False, appearance="fixed", image_format="png",
-                          split=(1, 0, 0))  # one photo: one split
+                          split=(1, 0, 0), procedural_backgrounds=0.0)  # one photo: one split, no table tops
     maker = SceneImageMaker(config)
     light = Light((0.5, 0.5, -math.sqrt(0.5)), (1.0, 1.0, 1.0), 3.0)
     scene_mode.sample_lighting, original = (lambda rng: Lighting((light,), (0.3, 0.3, 0.3))), scene_mode.sample_lighting
@@ -246,7 +246,8 @@ def test_a_photo_with_camera_and_depth_puts_the_objects_on_its_table(inputs, tmp
     photo = photos / "table.png"
     cv2.imwrite(str(photo), np.full((240, 320, 3), 120, np.uint8))
     write_sidecars(photo, Camera(K, 320, 240, T_world_cam), depth, table_is_world=False)
-    config = _config(inputs, tmp_path / "out", backgrounds=photos, width=160, height=120, fx=100.0, split=(1, 0, 0))
+    config = _config(inputs, tmp_path / "out", backgrounds=photos, width=160, height=120, fx=100.0, split=(1, 0, 0),
+                     procedural_backgrounds=0.0)
     maker = SceneImageMaker(config)
     for index in range(3):
         _, _, scene, _ = maker.compose(index)
@@ -284,7 +285,8 @@ def test_capture_sim_views_give_camera_table_and_light(inputs, tmp_path):
 
     capture_sim(tmp_path / "sim", n=1, seed=2)
     record = json.loads((tmp_path / "sim" / "sim-cell-000.camera.json").read_text())
-    maker = SceneImageMaker(_config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim", split=(1, 0, 0)))
+    maker = SceneImageMaker(_config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim", split=(1, 0, 0),
+                                    procedural_backgrounds=0.0))
     _, _, scene, _ = maker.compose(0)
     cell = default_camera()
     np.testing.assert_allclose(scene.camera.T_world_cam, cell.T_world_cam)

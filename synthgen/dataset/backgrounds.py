@@ -245,6 +245,22 @@ def demo_backgrounds(out: Path, n: int = 24, size: tuple[int, int] = (960, 720),
     return written
 
 
+def table_tops(folder: Path, prefix: str, seed: list[int], n: int, size: tuple[int, int]) -> "BackgroundSet":
+    """``n`` procedural table tops at ``size`` (the kinds in turn; top ``j`` named ``PREFIX-KIND-j`` and drawn
+    from ``default_rng([*seed, j])``) as a :class:`BackgroundSet`: JPEGs in ``folder``, each written once
+    (atomically) and reused by later renders and by every worker."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths, hashes = [], []
+    for j in range(n):
+        kind = DEMO_KINDS[j % len(DEMO_KINDS)]
+        path = folder / f"{prefix}-{kind}-{j:03d}.jpg"
+        if not path.is_file():
+            atomic.write_bytes(path, _encode_jpeg(demo_background(kind, size, np.random.default_rng([*seed, j]))))
+        paths.append(path)
+        hashes.append(dhash(read_picture(path, cv2.IMREAD_REDUCED_GRAYSCALE_4)))
+    return BackgroundSet(tuple(paths), tuple(hashes), (size,) * n)
+
+
 # --------------------------------------------------------------------------------------------------
 # Importing captured photos or a video
 
@@ -424,6 +440,10 @@ class BackgroundSet:
                             f"'synthgen backgrounds import PATH' or run 'synthgen backgrounds demo --out {folder}'")
         _skipped(f"backgrounds in {folder}", skipped)
         return cls(tuple(usable), tuple(hashes), tuple(sizes))
+
+    def __add__(self, other: "BackgroundSet") -> "BackgroundSet":
+        """The images of both sets, ``self``'s first (so ``self``'s indices stay valid)."""
+        return BackgroundSet(self.paths + other.paths, self.hashes + other.hashes, self.sizes + other.sizes)
 
     def groups(self) -> list[list[int]]:
         """The images in groups of near-duplicates (dHash within :data:`DUPLICATE_BITS`, transitively),

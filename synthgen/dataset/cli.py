@@ -75,6 +75,12 @@ def _size(text: str) -> tuple[int, int]:
                    "sizes, random printed labels, each split its own 32-object bank) instead of library objects; "
                    "0 = off. Measured once on the user path, 0.5 lost on held-out images of the same scans "
                    "(mAP@0.5 0.233 against 0.367) and on real-dev (bench/MODES.md).")
+@click.option("--procedural-backgrounds", type=float, default=0.5, show_default=True,
+              help="Share (0-1) of the images whose background is a procedural table top (wood, laminate, cloth, "
+                   "desk; each split its own 24-top bank, kept under --cache-dir) instead of one of --backgrounds; "
+                   "0 = off. On the user path 0.5 found the scans better on real photos of scenes it never saw "
+                   "(mAP@0.5 0.480 against 0.422) and worse on siblings of its training photos (0.544 against "
+                   "0.597); on procedural demo backgrounds it lost (bench/MODES.md), so make passes 0 there.")
 @click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
               help="off: render every object of every image (the naive pipeline; same output).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)
@@ -92,8 +98,8 @@ def _size(text: str) -> tuple[int, int]:
               help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, realism, no_augment, appearance, image_format, split,
-               min_visible, viewpoints, distractors, procedural_objects, sprite_cache, cache_dir, mode, plain_photo, overwrite, backend,
-               ray_address, ray_chunk):
+               min_visible, viewpoints, distractors, procedural_objects, procedural_backgrounds, sprite_cache, cache_dir, mode,
+               plain_photo, overwrite, backend, ray_address, ray_chunk):
     """Render a labelled dataset of the mesh library on backgrounds: pasted sprites or whole scenes."""
     from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
     from synthgen.dataset.writer import render
@@ -105,7 +111,8 @@ def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height
         max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
         image_format=image_format, split=parse_split(split), min_visible=min_visible, viewpoints=viewpoints,
         sprite_cache=sprite_cache == "on", cache_dir=cache_dir, mode=mode, plain_photo=plain_photo,
-        distractors=distractors, realism=realism, procedural_objects=procedural_objects)
+        distractors=distractors, realism=realism, procedural_objects=procedural_objects,
+        procedural_backgrounds=procedural_backgrounds)
     from synthgen.dataset.ray_backend import select_backend
 
     summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite,

@@ -95,6 +95,7 @@ class RenderConfig:
     distractors: str = "procedural"
     realism: str = "on"
     procedural_objects: float = 0.0
+    procedural_backgrounds: float = 0.5
 
     def __post_init__(self):
         for name in ("meshes", "backgrounds", "out", "cache_dir"):
@@ -116,6 +117,9 @@ class RenderConfig:
             (0.0 <= self.procedural_objects <= 1.0, f"--procedural-objects {self.procedural_objects} must lie in "
                                                     "[0, 1]: the share of objects drawn from random cans and boxes "
                                                     "(0 = off)"),
+            (0.0 <= self.procedural_backgrounds <= 1.0, f"--procedural-backgrounds {self.procedural_backgrounds} "
+                                                        "must lie in [0, 1]: the share of images on a procedural "
+                                                        "table top (0 = off)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -209,6 +213,7 @@ class RenderConfig:
                                                                           for f in self.distractor_folders],
             "realism": sorted(self.camera_effects + tuple(e for e in MATERIAL_EFFECTS if e in self.realism_effects)),
             **({"procedural_objects": self.procedural_objects} if self.procedural_objects else {}),
+            **({"procedural_backgrounds": self.procedural_backgrounds} if self.procedural_backgrounds else {}),
         }
 
     def replace(self, **changes) -> "RenderConfig":

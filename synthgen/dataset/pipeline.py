@@ -29,6 +29,11 @@ object ``PROCEDURAL_VIEWS`` views, so their sprites cost about as much as a few 
 reused. Each object an image holds is then one of its split's procedural objects with probability SHARE,
 drawn from ``default_rng([seed, i, PROCEDURAL_STREAM])`` (:func:`pick_object`); SHARE 0 draws nothing.
 They are labelled as library objects are: their primitive is the one they were generated as.
+
+``--procedural-backgrounds SHARE`` does the same for backgrounds: each split has its own bank of procedural table
+tops (:func:`split_table_tops`: ``PROCEDURAL_BACKGROUNDS`` in the largest split, the others in proportion,
+seeded by the split; written once under ``--cache-dir``), and an image's background is one of them with
+probability SHARE, drawn from ``default_rng([seed, i, BACKGROUND_STREAM])`` (:func:`pick_background`).
 """
 
 from __future__ import annotations
@@ -41,10 +46,10 @@ import numpy as np
 
 from synthgen.dataset import coco
 from synthgen.dataset.augment import encode, photometric
-from synthgen.dataset.backgrounds import BackgroundSet, background_view, listing, warn
+from synthgen.dataset.backgrounds import MAX_DEMO_SIDE, BackgroundSet, background_view, listing, table_tops, warn
 from synthgen.dataset.composite import BLEND_MODES, SpritePixels, composite, place, prepare
 from synthgen.dataset.config import SPLITS, RenderConfig
-from synthgen.errors import UserError
+from synthgen.errors import UserError, output_folder
 from synthgen.meshes import LibraryEntry, load_library
 from synthgen.meshes.distractors import load_distractors, procedural_distractors
 from synthgen.meshes.procedural import KINDS, ProceduralObject, procedural_object
@@ -68,6 +73,10 @@ PROCEDURAL_STREAM = 0x9C0B
 #: Procedural objects of the largest split (others in proportion, at least two), and views of each: 32 x 8
 #: = 256 sprites, as many as four library objects at the default 64 views.
 PROCEDURAL_OBJECTS, PROCEDURAL_VIEWS = 32, 8
+BACKGROUND_STREAM = 0xBA6D
+#: Procedural table tops of the largest split (others in proportion, at least two), each 1.5 times the image's
+#: size so that views of one are crops at several scales, as of a photo.
+PROCEDURAL_BACKGROUNDS, TABLE_TOP_SCALE = 24, 1.5
 
 
 @dataclass(frozen=True)
@@ -155,6 +164,35 @@ def split_procedural_objects(config: RenderConfig) -> dict[str, tuple[Procedural
     return out
 
 
+def split_table_tops(config: RenderConfig) -> dict[str, BackgroundSet]:
+    """Each split's procedural table tops (none with ``--procedural-backgrounds 0``): top ``k`` of ``split``
+    drawn from ``[seed, split, BACKGROUND_STREAM, k]``, in ``--cache-dir``'s ``table-tops`` folder."""
+    if config.procedural_backgrounds == 0:
+        return {split: BackgroundSet(()) for split in SPLITS}
+    camera = config.camera_model
+    size = tuple(min(MAX_DEMO_SIDE, math.ceil(TABLE_TOP_SCALE * side)) for side in (camera.width, camera.height))
+    folder = output_folder(config.cache_dir, "--cache-dir") / "table-tops" / f"{size[0]}x{size[1]}"
+    out = {}
+    for split in SPLITS:
+        n = bank_size(config, split, PROCEDURAL_BACKGROUNDS)
+        out[split] = table_tops(folder, f"procedural-{config.seed}-{split}",
+                                [config.seed, SPLIT_STREAM[split], BACKGROUND_STREAM], max(2, n) if n else 0, size)
+    return out
+
+
+def pick_background(inputs: "Inputs", split: str, share: float, rng: np.random.Generator,
+                    mix_rng: np.random.Generator) -> int:
+    """The background of one image (an index into ``inputs.backgrounds``): one of its split's photos drawn
+    from the image's ``rng``, replaced with probability ``share`` by one of the split's procedural table tops
+    drawn from ``mix_rng``."""
+    among = inputs.split_backgrounds[split]
+    index = among[int(rng.integers(len(among)))]
+    tops = inputs.table_tops[split]
+    if share > 0 and tops and mix_rng.random() < share:
+        index = tops[int(mix_rng.integers(len(tops)))]
+    return index
+
+
 def pick_object(names: list[str], procedural: tuple[ProceduralObject, ...], share: float,
                 rng: np.random.Generator, mix_rng: np.random.Generator) -> str:
     """The object of one slot of an image: a library name drawn from the image's ``rng``, replaced with
@@ -179,14 +217,22 @@ def distractor_bank(config: RenderConfig, split: str, distractors: tuple[Distrac
 
 @dataclass(frozen=True)
 class Inputs:
-    """The checked inputs of a render: library entries, usable backgrounds and each split's share of them,
-    the distractor meshes read from ``--distractors`` folders and each split's procedural objects."""
+    """The checked inputs of a render: library entries, usable backgrounds (the photos, then the procedural
+    table tops) and each split's share of the photos and its own tops, the distractor meshes read from
+    ``--distractors`` folders and each split's procedural objects."""
 
     entries: tuple[LibraryEntry, ...]
     backgrounds: BackgroundSet
     split_backgrounds: dict[str, tuple[int, ...]]
     folder_distractors: tuple[Distractor, ...]
     procedural: dict[str, tuple[ProceduralObject, ...]]
+    table_tops: dict[str, tuple[int, ...]]
+
+    def split_background_names(self) -> dict[str, list[str]]:
+        """Each split's background file names: its photos, then its table tops."""
+        paths = self.backgrounds.paths
+        return {split: [paths[i].name for i in self.split_backgrounds[split] + self.table_tops[split]]
+                for split in self.split_backgrounds}
 
     def digests(self) -> dict:
         """Hashes of the inputs' contents -- each object's files and each background's bytes -- so a resumed
@@ -262,7 +308,11 @@ class ImageMaker:
             for name, mesh, texture in load_distractors(folder):
                 digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
                 folder_distractors.append(Distractor(prepare_asset(name, mesh, texture), digest))
-        return Inputs(entries, backgrounds, split_backgrounds, tuple(folder_distractors), procedural)
+        table_tops = {}
+        for split, tops in split_table_tops(config).items():
+            table_tops[split] = tuple(range(len(backgrounds.paths), len(backgrounds.paths) + len(tops.paths)))
+            backgrounds = backgrounds + tops
+        return Inputs(entries, backgrounds, split_backgrounds, tuple(folder_distractors), procedural, table_tops)
 
     def sprite(self, name: str, entry: BankEntry) -> tuple[SpritePixels, str]:
         """The sprite of bank ``entry`` of object (or distractor) ``name`` ready to warp, and its cache key:
@@ -297,8 +347,8 @@ class ImageMaker:
         size = (camera.width, camera.height)
         split = cfg.split_of(index)
         rng = np.random.default_rng([cfg.seed, index])
-        among = self.inputs.split_backgrounds[split]
-        background_index = among[int(rng.integers(len(among)))]
+        background_index = pick_background(self.inputs, split, cfg.procedural_backgrounds, rng,
+                                           np.random.default_rng([cfg.seed, index, BACKGROUND_STREAM]))
         background = background_view(self.inputs.backgrounds.load(background_index), size, rng)
         prepared = []
         mix_rng = np.random.default_rng([cfg.seed, index, PROCEDURAL_STREAM])

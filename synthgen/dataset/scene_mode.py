@@ -41,7 +41,8 @@ from synthgen.dataset.backdrops import fit_to_size, has_camera, load_posed
 from synthgen.dataset.backgrounds import BackgroundSet, sample_background
 from synthgen.dataset.composite import Label
 from synthgen.dataset.config import RenderConfig
-from synthgen.dataset.pipeline import PROCEDURAL_STREAM, ImageMaker, Inputs, _name_seed, pick_object
+from synthgen.dataset.pipeline import (BACKGROUND_STREAM, PROCEDURAL_STREAM, ImageMaker, Inputs, _name_seed,
+                                       pick_background, pick_object)
 from synthgen.geometry import ray_plane_points
 from synthgen.meshes import LibraryEntry
 from synthgen.meshes.primitive import Primitive
@@ -122,8 +123,7 @@ def _edge_smoothed(image: np.ndarray, ids: np.ndarray, blur_px: float) -> np.nda
     window = image[y0:y1, x0:x1]
     blurred = cv2.GaussianBlur(window, (3, 3) if sigma == EDGE_BLUR_PX else (0, 0), sigma)
     out = image.copy()
-    inside = edge[y0:y1, x0:x1]
-    out[y0:y1, x0:x1][inside] = blurred[inside]
+    cv2.copyTo(blurred, edge[y0:y1, x0:x1].astype(np.uint8), out[y0:y1, x0:x1])  # in place: a view of out
     return out
 
 
@@ -317,9 +317,11 @@ class SceneImageMaker:
     # ------------------------------------------------------------------------------------------ scene
 
     def _background(self, index: int, rng: np.random.Generator) -> int:
-        """The background photo of image ``index``, drawn first from its generator among its split's own."""
-        among = self.inputs.split_backgrounds[self.config.split_of(index)]
-        return among[int(rng.integers(len(among)))]
+        """The background of image ``index``, drawn first from its generator among its split's own
+        (:func:`~synthgen.dataset.pipeline.pick_background`)."""
+        cfg = self.config
+        return pick_background(self.inputs, cfg.split_of(index), cfg.procedural_backgrounds, rng,
+                               np.random.default_rng([cfg.seed, index, BACKGROUND_STREAM]))
 
     def scene(self, index: int) -> tuple[Scene, Backdrop, list[SceneItem], float, np.random.Generator]:
         """Image ``index``'s settled scene, its backdrop, items, light size and the generator drawn so far."""

@@ -57,8 +57,10 @@ def command_line(config: RenderConfig) -> str:
             "--distractors", config.distractors, "--realism", config.realism]
     if config.mode == "scene":
         args += ["--plain-photo", config.plain_photo]
-    if config.procedural_objects:
-        args += ["--procedural-objects", str(config.procedural_objects)]
+    for flag, share in (("--procedural-objects", config.procedural_objects),
+                        ("--procedural-backgrounds", config.procedural_backgrounds)):
+        if share:
+            args += [flag, str(share)]
     for flag, value in (("--width", config.width), ("--height", config.height), ("--fx", config.fx),
                         ("--fy", config.fy)):
         if value is not None:
@@ -265,8 +267,7 @@ def _assemble(config: RenderConfig, inputs) -> dict:
         "versions": _versions(),
         "counts": {"images": config.n, "splits": per_split, "per_class": dict(sorted(per_class.items())),
                    "per_object": dict(sorted(per_object.items()))},
-        "backgrounds": {split: [inputs.backgrounds.paths[i].name for i in indices]
-                        for split, indices in inputs.split_backgrounds.items()},
+        "backgrounds": inputs.split_background_names(),
         "distractors": {split: [d.asset.name for d in distractors]
                         for split, distractors in split_distractors(config, inputs.folder_distractors).items()},
         **({"procedural_objects": {split: [o.record() for o in objects] for split, objects in inputs.procedural.items()}}

@@ -1,0 +1,80 @@
+"""``render --procedural-backgrounds SHARE``: procedural table tops mixed in among the photos, each split with
+its own, recorded in ``dataset.json``, deterministic whether the tops are drawn afresh or read back."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cli_checks import invoke
+from library_objects import write_render_inputs
+from synthgen.dataset import writer
+from synthgen.dataset.config import SPLITS, RenderConfig
+
+SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.45:0.8", viewpoints=4,
+             objects_per_image=(1, 2), split=(0.6, 0.2, 0.2), n=20, seed=5)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    return write_render_inputs(tmp_path_factory.mktemp("inputs"))
+
+
+def _config(inputs, out, cache, **changes) -> RenderConfig:
+    return RenderConfig(**{**SMALL, "meshes": inputs / "meshes", "backgrounds": inputs / "backgrounds", "out": out,
+                           "cache_dir": cache, **changes})
+
+
+def _images(out) -> dict[str, bytes]:
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted((out / "images").rglob("*")) if p.is_file()}
+
+
+def _backgrounds_used(out) -> dict[str, list[str]]:
+    return {split: [im["background"] for im in
+                    json.loads((out / "annotations" / f"instances_{split}.json").read_text())["images"]]
+            for split in SPLITS}
+
+
+def test_share_outside_0_1_is_one_line_error_and_nothing_on_disk(inputs, tmp_path):
+    out = tmp_path / "out"
+    result = invoke("render", "--meshes", inputs / "meshes", "--backgrounds", inputs / "backgrounds", "--out", out,
+                    "-n", "2", "--procedural-backgrounds", "1.5")
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: --procedural-backgrounds"), lines
+    assert not out.exists()
+
+
+def test_half_the_images_on_their_own_splits_table_tops_and_the_same_bytes_from_a_fresh_cache(inputs, tmp_path):
+    photos = {p.name for p in (inputs / "backgrounds").iterdir()}
+    config = _config(inputs, tmp_path / "mixed", tmp_path / "cache")  # the default share, 0.5
+    writer.render(config)
+    listed = json.loads((config.out / "dataset.json").read_text())["backgrounds"]
+    used = _backgrounds_used(config.out)
+    tops = {split: [name for name in listed[split] if name not in photos] for split in SPLITS}
+    for split in SPLITS:
+        assert tops[split] and all(name.startswith(f"procedural-5-{split}-") for name in tops[split])
+        assert set(used[split]) <= set(listed[split])       # each image on its own split's backgrounds
+    assert len({name for split in SPLITS for name in tops[split]}) == sum(len(t) for t in tops.values())
+    on_tops = sum(name in tops[split] for split in SPLITS for name in used[split])
+    assert 0 < on_tops < SMALL["n"]                         # both kinds of background, about half and half
+    # The tops are drawn from the seed alone: a fresh cache writes the same files, the images are the same bytes.
+    again = config.replace(out=tmp_path / "again", cache_dir=tmp_path / "fresh-cache")
+    writer.render(again)
+    assert _images(again.out) == _images(config.out)
+
+
+def test_share_zero_writes_no_tops_and_lists_only_the_photos(inputs, tmp_path):
+    config = _config(inputs, tmp_path / "plain", tmp_path / "cache", n=5, procedural_backgrounds=0.0)
+    writer.render(config)
+    photos = {p.name for p in (inputs / "backgrounds").iterdir()}
+    listed = json.loads((config.out / "dataset.json").read_text())["backgrounds"]
+    assert {name for names in listed.values() for name in names} <= photos
+    assert not (tmp_path / "cache" / "table-tops").exists()
+
+
+def test_scene_mode_stands_objects_on_table_tops_too(inputs, tmp_path):
+    config = _config(inputs, tmp_path / "scene", tmp_path / "cache", mode="scene", procedural_backgrounds=1.0, n=2,
+                     split=(1, 0, 0))
+    writer.render(config)
+    assert all(name.startswith("procedural-5-train-") for name in _backgrounds_used(config.out)["train"])
