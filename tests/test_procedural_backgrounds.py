@@ -48,7 +48,8 @@ def test_share_outside_0_1_is_one_line_error_and_nothing_on_disk(inputs, tmp_pat
 def test_half_the_images_on_their_own_splits_table_tops_and_the_same_bytes_from_a_fresh_cache(inputs, tmp_path):
     photos = {p.name for p in (inputs / "backgrounds").iterdir()}
     config = _config(inputs, tmp_path / "mixed", tmp_path / "cache")  # the default share, 0.5
-    writer.render(config)
+    summary = writer.render(config)
+    assert summary["config"]["procedural_backgrounds"] == 0.5 and "--procedural-backgrounds 0.5" in summary["command"]
     listed = json.loads((config.out / "dataset.json").read_text())["backgrounds"]
     used = _backgrounds_used(config.out)
     tops = {split: [name for name in listed[split] if name not in photos] for split in SPLITS}
@@ -66,7 +67,8 @@ def test_half_the_images_on_their_own_splits_table_tops_and_the_same_bytes_from_
 
 def test_share_zero_writes_no_tops_and_lists_only_the_photos(inputs, tmp_path):
     config = _config(inputs, tmp_path / "plain", tmp_path / "cache", n=5, procedural_backgrounds=0.0)
-    writer.render(config)
+    summary = writer.render(config)
+    assert "--procedural-backgrounds 0.0" in summary["command"]  # said, as the default is not 0
     photos = {p.name for p in (inputs / "backgrounds").iterdir()}
     listed = json.loads((config.out / "dataset.json").read_text())["backgrounds"]
     assert {name for names in listed.values() for name in names} <= photos

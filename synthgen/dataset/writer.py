@@ -54,13 +54,12 @@ def command_line(config: RenderConfig) -> str:
             "--split", ":".join(f"{f:g}" for f in fp["split"]), "--min-visible", str(config.min_visible),
             "--viewpoints", str(config.viewpoints),
             "--sprite-cache", "on" if config.sprite_cache else "off", "--mode", config.mode,
-            "--distractors", config.distractors, "--realism", config.realism]
+            "--distractors", config.distractors, "--realism", config.realism,
+            "--procedural-backgrounds", str(config.procedural_backgrounds)]
     if config.mode == "scene":
         args += ["--plain-photo", config.plain_photo]
-    for flag, share in (("--procedural-objects", config.procedural_objects),
-                        ("--procedural-backgrounds", config.procedural_backgrounds)):
-        if share:
-            args += [flag, str(share)]
+    if config.procedural_objects:
+        args += ["--procedural-objects", str(config.procedural_objects)]
     for flag, value in (("--width", config.width), ("--height", config.height), ("--fx", config.fx),
                         ("--fy", config.fy)):
         if value is not None:
