@@ -23,14 +23,15 @@ $(STAMP): pyproject.toml
 
 ## Build the demo mesh library and demo backgrounds (each only when its folder is empty), then render
 ## datasets/demo, validate it and draw datasets/demo-sheet.png. Re-running resumes (or finds it done). The demo
-## backgrounds are procedural table tops already: no more are mixed in (--procedural-backgrounds 0; mixing half
-## lost on held-out demo images, bench/MODES.md), nor in train-data and cell-data (the cell's own table).
+## backgrounds are procedural table tops already, marked as synthgen's drawings, so render mixes no more in (its
+## --procedural-backgrounds default is 0 on them: mixing half lost on held-out demo images, bench/MODES.md); nor
+## in train-data, nor in cell-data (capture-sim's views are the cell's own table, marked the same way).
 DEMO_IMAGES ?= 300
 WORKERS ?= 2
 dataset: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
-	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/demo -n $(DEMO_IMAGES) --seed 0 --workers $(WORKERS) --procedural-backgrounds 0
+	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/demo -n $(DEMO_IMAGES) --seed 0 --workers $(WORKERS)
 	$(BIN)/synthgen validate datasets/demo
 	$(BIN)/synthgen show datasets/demo --n 16 --out datasets/demo-sheet.png
 
@@ -53,7 +54,7 @@ TRAIN_IMAGES ?= 3000
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
-	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/train -n $(TRAIN_IMAGES) --seed 0 --workers $(WORKERS) --procedural-backgrounds 0
+	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/train -n $(TRAIN_IMAGES) --seed 0 --workers $(WORKERS)
 train: train-data
 	$(BIN)/synthgen train --data datasets/train --preset cpu --out runs/train --resume
 	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/train --split test --out runs/eval
@@ -95,8 +96,7 @@ CELL_IMAGES ?= 3000
 cell-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
 	$(BIN)/synthgen backgrounds capture-sim --out backgrounds-cell --n $(CELL_VIEWS) --seed 5000
-	$(BIN)/synthgen render --mode scene --meshes meshes --backgrounds backgrounds-cell --out datasets/cell -n $(CELL_IMAGES) --seed 9 --workers $(WORKERS) --camera zed-vga \
-		--procedural-backgrounds 0
+	$(BIN)/synthgen render --mode scene --meshes meshes --backgrounds backgrounds-cell --out datasets/cell -n $(CELL_IMAGES) --seed 9 --workers $(WORKERS) --camera zed-vga
 cell-train: cell-data
 	$(BIN)/synthgen train --data datasets/cell --preset cpu --out runs/cell --resume
 

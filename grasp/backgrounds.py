@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from grasp.camera import CellLighting
@@ -22,6 +21,7 @@ from grasp.scenery import Scenery
 from grasp.trials import place_distractors
 from synthgen import atomic
 from synthgen.dataset.backdrops import write_sidecars
+from synthgen.dataset.backgrounds import encode_jpeg
 from synthgen.errors import UserError
 from synthgen.progress import progress
 
@@ -45,11 +45,10 @@ def capture_sim(out: str | Path = "backgrounds", n: int = 24, seed: int = 0, sce
             if scenery.distractors:
                 place_distractors(cell, scenery, rng)
             frame = cell.capture()
-            ok, jpg = cv2.imencode(".jpg", frame.rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 92])
             path = out / f"sim-cell-{i:03d}.jpg"
             write_sidecars(path, cell.camera, frame.depth_m, table_is_world=True,
                            light_toward_world=cell.lighting.toward_light_world)
-            atomic.write_bytes(path, jpg.tobytes())  # last: a photo is listed only with its camera beside it
+            atomic.write_bytes(path, encode_jpeg(frame.rgb[..., ::-1], drawn=True))  # last: a photo is listed only with its camera beside it
             written.append(path)
     finally:
         cell.close()

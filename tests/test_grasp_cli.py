@@ -80,12 +80,14 @@ def test_missing_checkpoint_is_one_line_error_and_writes_nothing(library, tmp_pa
 
 def test_capture_sim_backgrounds_are_seeded_views_of_the_cell(tmp_path):
     from grasp.backgrounds import capture_sim
+    from synthgen.dataset.backgrounds import table_top_share
 
     a = capture_sim(tmp_path / "a", n=2, seed=3)
     b = capture_sim(tmp_path / "b", n=2, seed=3)
     assert [p.name for p in a] == ["sim-cell-000.jpg", "sim-cell-001.jpg"]
     assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
     assert a[0].read_bytes() != a[1].read_bytes()
+    assert table_top_share(tmp_path / "a") == 0.0  # marked as synthgen's drawings: render mixes no table tops in
     if "capture-sim" in main.commands["backgrounds"].commands:
         result = CliRunner().invoke(main, ["backgrounds", "capture-sim", "--out", str(tmp_path / "c"), "--n", "1"])
         assert result.exit_code == 0, result.output

@@ -1,15 +1,20 @@
 """``render --procedural-backgrounds SHARE``: procedural table tops mixed in among the photos, each split with
-its own, recorded in ``dataset.json``, deterministic whether the tops are drawn afresh or read back."""
+its own, recorded in ``dataset.json``, deterministic whether the tops are drawn afresh or read back; by default
+half the images where the backgrounds are photos, none where synthgen drew them all."""
 
 from __future__ import annotations
 
 import json
+import shutil
 
+import cv2
+import numpy as np
 import pytest
 
 from cli_checks import invoke
 from library_objects import write_render_inputs
 from synthgen.dataset import writer
+from synthgen.dataset.backgrounds import demo_background, encode_jpeg, is_drawn, table_top_share
 from synthgen.dataset.config import SPLITS, RenderConfig
 
 SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.45:0.8", viewpoints=4,
@@ -18,7 +23,11 @@ SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.45:0.
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
-    return write_render_inputs(tmp_path_factory.mktemp("inputs"))
+    """The can and the box, and demo table tops saved again by OpenCV: photos, as far as render can tell."""
+    root = write_render_inputs(tmp_path_factory.mktemp("inputs"))
+    for path in (root / "backgrounds").iterdir():
+        cv2.imwrite(str(path), cv2.imread(str(path)))
+    return root
 
 
 def _config(inputs, out, cache, **changes) -> RenderConfig:
@@ -80,3 +89,25 @@ def test_scene_mode_stands_objects_on_table_tops_too(inputs, tmp_path):
                      split=(1, 0, 0))
     writer.render(config)
     assert all(name.startswith("procedural-5-train-") for name in _backgrounds_used(config.out)["train"])
+
+
+def test_the_mark_of_a_drawn_background_leaves_its_pixels_and_travels_with_the_file(tmp_path):
+    img = demo_background("wood", (96, 64), np.random.default_rng(0))
+    (tmp_path / "drawn.jpg").write_bytes(encode_jpeg(img, drawn=True))
+    (tmp_path / "photo.jpg").write_bytes(encode_jpeg(img))
+    shutil.copy(tmp_path / "drawn.jpg", tmp_path / "renamed.jpg")
+    assert is_drawn(tmp_path / "drawn.jpg") and is_drawn(tmp_path / "renamed.jpg")
+    assert not is_drawn(tmp_path / "photo.jpg")
+    assert np.array_equal(cv2.imread(str(tmp_path / "drawn.jpg")), cv2.imread(str(tmp_path / "photo.jpg")))
+
+
+def test_default_share_is_0_on_demo_table_tops_and_half_once_a_photo_is_among_them(inputs, tmp_path):
+    drawn = tmp_path / "drawn"
+    write_render_inputs(drawn)  # `backgrounds demo`'s tops, marked
+    config = _config(inputs, tmp_path / "on-demo", tmp_path / "cache", backgrounds=drawn / "backgrounds", n=5)
+    assert table_top_share(drawn / "backgrounds") == 0.0 and config.procedural_backgrounds == 0.0
+    summary = writer.render(config)
+    assert "--procedural-backgrounds 0.0" in summary["command"]
+    assert not (tmp_path / "cache" / "table-tops").exists()
+    shutil.copy(next((inputs / "backgrounds").iterdir()), drawn / "backgrounds" / "a-photo.jpg")
+    assert _config(inputs, tmp_path / "x", tmp_path / "cache", backgrounds=drawn / "backgrounds").procedural_backgrounds == 0.5

@@ -12,6 +12,10 @@ At render time :class:`BackgroundSet` lists the usable images once (a corrupt, t
 is skipped with a warning) and :meth:`BackgroundSet.split` gives each dataset split its own backgrounds -- near-duplicates
 always together, so no test image shows a train background -- and :func:`background_view` cuts a random
 view of one to the camera's size, upscaling a small photo by at most :data:`MAX_UPSCALE`.
+
+What synthgen draws itself (demo table tops, the tops ``render`` mixes in, ``capture-sim``'s cell views) carries
+:data:`DRAWN_MARK` in a JPEG comment: ``render`` mixes procedural tops in among photos by default, never among
+its own drawings (:func:`table_top_share`).
 """
 
 from __future__ import annotations
@@ -43,6 +47,12 @@ SMALL_SHORT_SIDE = 480
 DUPLICATE_BITS = 6
 #: A background view is never magnified more than this (small photos are cropped less).
 MAX_UPSCALE = 2.5
+#: ``render --procedural-backgrounds``' default where the backgrounds are photos.
+PHOTO_TABLE_TOP_SHARE = 0.5
+#: The comment that marks a background synthgen drew, and how far into the file it is looked for.
+DRAWN_MARK = b"synthgen: drawn background"
+HEADER_BYTES = 256
+_DRAWN_SEGMENT = b"\xff\xfe" + (len(DRAWN_MARK) + 2).to_bytes(2, "big") + DRAWN_MARK  # a JPEG COM segment
 
 
 def _skipped(what: str, skipped: list[tuple[Path, str]]) -> None:
@@ -240,7 +250,7 @@ def demo_backgrounds(out: Path, n: int = 24, size: tuple[int, int] = (960, 720),
             kind = DEMO_KINDS[j % len(DEMO_KINDS)]
             img = demo_background(kind, size, np.random.default_rng([seed, j]))
             path = out / f"demo-{kind}-{j:03d}.jpg"
-            atomic.write_bytes(path, _encode_jpeg(img))
+            atomic.write_bytes(path, encode_jpeg(img, drawn=True))
             written.append(path)
     return written
 
@@ -255,7 +265,8 @@ def table_tops(folder: Path, prefix: str, seed: list[int], n: int, size: tuple[i
         kind = DEMO_KINDS[j % len(DEMO_KINDS)]
         path = folder / f"{prefix}-{kind}-{j:03d}.jpg"
         if not path.is_file():
-            atomic.write_bytes(path, _encode_jpeg(demo_background(kind, size, np.random.default_rng([*seed, j]))))
+            top = demo_background(kind, size, np.random.default_rng([*seed, j]))
+            atomic.write_bytes(path, encode_jpeg(top, drawn=True))
         paths.append(path)
         hashes.append(dhash(read_picture(path, cv2.IMREAD_REDUCED_GRAYSCALE_4)))
     return BackgroundSet(tuple(paths), tuple(hashes), (size,) * n)
@@ -389,15 +400,38 @@ def import_backgrounds(source: Path, out: Path, short_side: int = 720, every: in
     with atomic.all_or_nothing(out) as written:
         for name, img in selected:
             path = out / f"{name}.jpg"
-            atomic.write_bytes(path, _encode_jpeg(img))
+            atomic.write_bytes(path, encode_jpeg(img))
             written.append(path)
     return written
 
 
-def _encode_jpeg(img: np.ndarray, quality: int = 92) -> bytes:
+def encode_jpeg(img: np.ndarray, quality: int = 92, drawn: bool = False) -> bytes:
+    """``img`` (BGR) as JPEG bytes; ``drawn`` puts :data:`DRAWN_MARK` in a comment segment after the JFIF header,
+    so the file says it is synthgen's own drawing wherever it is copied (see :func:`table_top_share`)."""
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
     assert ok, "OpenCV failed to encode a JPEG"
-    return buf.tobytes()
+    data = buf.tobytes()
+    if drawn:
+        assert data[:4] == b"\xff\xd8\xff\xe0", "OpenCV's JPEG starts with SOI and a JFIF segment"
+        header_end = 4 + int.from_bytes(data[4:6], "big")
+        data = data[:header_end] + _DRAWN_SEGMENT + data[header_end:]
+    return data
+
+
+def is_drawn(path: Path) -> bool:
+    """Whether ``path`` is a background synthgen drew (a demo table top, a simulated cell view)."""
+    with open(path, "rb") as f:
+        head = f.read(HEADER_BYTES)
+    return _DRAWN_SEGMENT in head
+
+
+def table_top_share(folder: Path) -> float:
+    """``render --procedural-backgrounds``' default for the backgrounds in ``folder``: 0.5 when it holds photos
+    (real photos of unseen scenes scored higher, bench/MODES.md), 0 when synthgen drew every one of them
+    (demo table tops already are procedural, and half more lost on held-out demo images; a simulated cell's
+    views are the robot's own scene)."""
+    files = image_files(folder) if Path(folder).is_dir() else []
+    return 0.0 if files and all(is_drawn(p) for p in files) else PHOTO_TABLE_TOP_SHARE
 
 
 # --------------------------------------------------------------------------------------------------

@@ -75,12 +75,13 @@ def _size(text: str) -> tuple[int, int]:
                    "sizes, random printed labels, each split its own 32-object bank) instead of library objects; "
                    "0 = off. Measured once on the user path, 0.5 lost on held-out images of the same scans "
                    "(mAP@0.5 0.233 against 0.367) and on real-dev (bench/MODES.md).")
-@click.option("--procedural-backgrounds", type=float, default=0.5, show_default=True,
+@click.option("--procedural-backgrounds", type=float, default=None,
               help="Share (0-1) of the images whose background is a procedural table top (wood, laminate, cloth, "
                    "desk; each split its own 24-top bank, kept under --cache-dir) instead of one of --backgrounds; "
-                   "0 = off. On the user path 0.5 found the scans better on real photos of scenes it never saw "
-                   "(mAP@0.5 0.480 against 0.422) and worse on siblings of its training photos (0.544 against "
-                   "0.597); on procedural demo backgrounds it lost (bench/MODES.md), so make passes 0 there.")
+                   "0 = off. Default: 0.5 for photos (on the user path real photos of scenes it never saw scored "
+                   "mAP@0.5 0.480 against 0.422, siblings of its training photos 0.544 against 0.597), 0 when "
+                   "synthgen drew every background ('backgrounds demo' or 'capture-sim': half more lost on "
+                   "held-out demo images; bench/MODES.md).")
 @click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
               help="off: render every object of every image (the naive pipeline; same output).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=Path(".cache/sprites"), show_default=True)

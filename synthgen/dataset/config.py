@@ -95,11 +95,15 @@ class RenderConfig:
     distractors: str = "procedural"
     realism: str = "on"
     procedural_objects: float = 0.0
-    procedural_backgrounds: float = 0.5
+    procedural_backgrounds: float | None = None  # None: by the backgrounds (table_top_share)
 
     def __post_init__(self):
         for name in ("meshes", "backgrounds", "out", "cache_dir"):
             object.__setattr__(self, name, Path(getattr(self, name)))
+        if self.procedural_backgrounds is None:
+            from synthgen.dataset.backgrounds import table_top_share
+
+            object.__setattr__(self, "procedural_backgrounds", table_top_share(self.backgrounds))
         k0, k1 = self.objects_per_image
         checks = [
             (self.n >= 1, f"-n must be at least 1 (got {self.n})"),

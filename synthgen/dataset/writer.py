@@ -35,6 +35,8 @@ from synthgen.progress import progress
 RUN_FILE = ".synthgen-render.json"
 RECORDS = "records"
 CHUNK = 8  # images per task handed to a worker
+#: Fingerprint keys whose defaults the inputs decide (the table-top share: photos or synthgen's drawings).
+DECIDED_BY_INPUTS = {"procedural_backgrounds"}
 
 
 def record_path(out: Path, index: int) -> Path:
@@ -97,16 +99,20 @@ def _prepare_out(config: RenderConfig, command: str, overwrite: bool, inputs: di
         elif previous is None:
             raise UserError(f"--out {out}: its {RUN_FILE} is damaged, so the run cannot be resumed safely: "
                             "add --overwrite to start over")
-        elif previous["fingerprint"] != fingerprint:
+        else:
             changed = sorted(k for k in fingerprint if previous["fingerprint"].get(k) != fingerprint[k])
-            raise UserError(f"--out {out} was rendered by a different command (it differs in {', '.join(changed)}): "
-                            f"re-run '{previous['command']}' to resume it, or add --overwrite to start over")
-        elif "inputs" not in previous:
-            warn(f"--out {out} was started by an older synthgen that kept no hashes of its meshes and "
-                 "backgrounds: resuming without checking that they are unchanged")
-        elif previous["inputs"] != inputs:
-            raise UserError(f"--out {out} was started from other inputs: {_changed_inputs(previous['inputs'], inputs)}"
-                            " since then; restore them and re-run to resume, or add --overwrite to start over")
+            inputs_changed = "inputs" in previous and previous["inputs"] != inputs
+            if changed and not (inputs_changed and set(changed) <= DECIDED_BY_INPUTS):
+                raise UserError(f"--out {out} was rendered by a different command (it differs in "
+                                f"{', '.join(changed)}): re-run '{previous['command']}' to resume it, or add "
+                                "--overwrite to start over")
+            if "inputs" not in previous:
+                warn(f"--out {out} was started by an older synthgen that kept no hashes of its meshes and "
+                     "backgrounds: resuming without checking that they are unchanged")
+            elif inputs_changed:
+                raise UserError(f"--out {out} was started from other inputs: "
+                                f"{_changed_inputs(previous['inputs'], inputs)} since then; restore them and re-run "
+                                "to resume, or add --overwrite to start over")
     if not run_file.is_file():
         try:
             atomic.write_json(run_file, {"fingerprint": fingerprint, "inputs": inputs, "command": command})
