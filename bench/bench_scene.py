@@ -103,6 +103,33 @@ def _shadow_pass_cost(maker: SceneImageMaker, n: int) -> tuple[float, float, flo
     return plain / n * 1e3, shadowed / n * 1e3, maps / n * 1e3
 
 
+def _edge_write_cost(maker: SceneImageMaker, n: int, repeats: int = 20) -> tuple[float, float]:
+    """CPU ms of writing a blurred frame's silhouette-edge pixels into the frame (scene mode's edge
+    anti-aliasing) with ``cv2.copyTo``, as scene mode does, and with boolean-mask assignment, as it did
+    (same frames and edges; the bytes are checked equal)."""
+    copy_s = mask_s = 0.0
+    kernel = np.ones((3, 3), np.uint8)
+    for index in range(n):
+        image, _, scene, _ = maker.compose(index)
+        masks = maker.renderer.render(scene, {o.name: maker.asset(o.name) for o in scene.objects}).masks
+        ids = np.zeros(masks.shape[1:], np.uint8)
+        for k, mask in enumerate(masks):
+            ids[mask] = k + 1
+        edge = cv2.dilate(ids, kernel) != cv2.erode(ids, kernel)
+        edge_u8, blurred = edge.astype(np.uint8), cv2.GaussianBlur(image, (3, 3), 0)
+        by_copy, by_mask = image.copy(), image.copy()
+        t = time.process_time()
+        for _ in range(repeats):
+            cv2.copyTo(blurred, edge_u8, by_copy)
+        copy_s += time.process_time() - t
+        t = time.process_time()
+        for _ in range(repeats):
+            by_mask[edge] = blurred[edge]
+        mask_s += time.process_time() - t
+        assert np.array_equal(by_copy, by_mask)
+    return copy_s / (n * repeats) * 1e3, mask_s / (n * repeats) * 1e3
+
+
 def _label_accuracy(n: int) -> list:
     """Centre and size errors of fully seen top faces in settled scenes of marked objects (as the test)."""
     can_asset, can_primitive = marked_object("cylinder", {"radius": 0.03, "height": 0.09})
@@ -190,6 +217,7 @@ def run() -> list[Row]:
         load = max(load, os.getloadavg()[0])
         sample = config.replace(n=SAMPLE)  # the images the per-frame figures below draw (1..24)
         plain_ms, pyrender_ms, maps_ms = _shadow_pass_cost(SceneImageMaker(sample), 12)
+        copy_ms, mask_ms = _edge_write_cost(SceneImageMaker(sample), 8)
         plain = {variant: _plain_photo_figures(sample.replace(plain_photo=variant), 24)
                  for variant in ("backdrop", "texture")}
         load = max(load, os.getloadavg()[0])
@@ -207,6 +235,8 @@ def run() -> list[Row]:
             f"+{pyrender_ms - plain_ms:.0f} ms: 36 shadow-map taps per light per fragment, and no table to catch them"),
         Row("light maps (what scene mode does instead)", maps_ms, "ms CPU",
             "depth passes of the casters along each light + contact shadows, before the catcher's ratios"),
+        Row("silhouette-edge write, cv2.copyTo", copy_ms, "ms CPU",
+            f"boolean-mask assignment (the write before): {mask_ms:.2f} ms on the same 8 frames, same bytes"),
     ]
     results = _label_accuracy(16)
     centre = np.array([r.centre_error_px for r in results])

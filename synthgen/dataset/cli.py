@@ -176,7 +176,10 @@ def backgrounds():
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--if-empty", is_flag=True, help="Do nothing when the folder already holds images.")
 def backgrounds_demo(out, n, size, seed, if_empty):
-    """Generate procedural table tops: wood grain, laminate, cloth, cluttered desk."""
+    """Generate procedural table tops: wood grain, laminate, cloth, cluttered desk.
+
+    Their JPEGs are marked as synthgen's drawings, so render mixes no more procedural tops in among them.
+    """
     from synthgen.dataset.backgrounds import demo_backgrounds
 
     written = demo_backgrounds(out, n, _size(size), seed, if_empty)
@@ -208,7 +211,10 @@ def backgrounds_import(source, out, short_side, every, max_hamming, limit):
 @click.option("--n", "n", type=int, default=24, show_default=True)
 @click.option("--seed", type=SEED, default=0, show_default=True)
 def backgrounds_capture_sim(out, n, seed):
-    """Capture empty-table views from the grasp cell's camera (new lighting and table top each)."""
+    """Capture empty-table views from the grasp cell's camera (new lighting and table top each).
+
+    Marked as synthgen's drawings, as demo table tops are: render mixes no procedural tops in among them.
+    """
     from grasp.backgrounds import capture_sim
 
     written = capture_sim(out, n, seed)
