@@ -16,6 +16,7 @@ from library_objects import write_render_inputs
 from synthgen.dataset import writer
 from synthgen.dataset.backgrounds import demo_background, encode_jpeg, is_drawn, table_top_share
 from synthgen.dataset.config import SPLITS, RenderConfig
+from synthgen.dataset.pipeline import ImageMaker
 
 SMALL = dict(camera="custom", width=160, height=120, fx=150.0, distance="0.45:0.8", viewpoints=4,
              objects_per_image=(1, 2), split=(0.6, 0.2, 0.2), n=20, seed=5)
@@ -111,3 +112,11 @@ def test_default_share_is_0_on_demo_table_tops_and_half_once_a_photo_is_among_th
     assert not (tmp_path / "cache" / "table-tops").exists()
     shutil.copy(next((inputs / "backgrounds").iterdir()), drawn / "backgrounds" / "a-photo.jpg")
     assert _config(inputs, tmp_path / "x", tmp_path / "cache", backgrounds=drawn / "backgrounds").procedural_backgrounds == 0.5
+
+
+def test_photos_smaller_than_the_images_are_warned_of_only_when_photos_are_used(inputs, tmp_path, capsys):
+    larger = dict(width=320, height=240)  # the photos are 200x150: renders would upscale them
+    ImageMaker.check_inputs(_config(inputs, tmp_path / "a", tmp_path / "cache", **larger))
+    assert "upscaled" in capsys.readouterr().err
+    ImageMaker.check_inputs(_config(inputs, tmp_path / "b", tmp_path / "cache", procedural_backgrounds=1.0, **larger))
+    assert "upscaled" not in capsys.readouterr().err  # every image stands on a table top

@@ -300,7 +300,7 @@ class ImageMaker:
         backgrounds = BackgroundSet.scan(config.backgrounds)
         split_backgrounds = backgrounds.split({name: len(r) for name, r in config.split_ranges.items()}, config.seed)
         small = backgrounds.smaller_than((camera.width, camera.height))
-        if small and not quiet:
+        if small and not quiet and config.procedural_backgrounds < 1:  # at 1 no photo is used
             warn(f"{len(small)} of {len(backgrounds.paths)} backgrounds are smaller than the {camera.width}x"
                  f"{camera.height} images and are upscaled (at most 2.5x): {listing(small)}")
         folder_distractors = []
