@@ -48,7 +48,8 @@ def capture_sim(out: str | Path = "backgrounds", n: int = 24, seed: int = 0, sce
             path = out / f"sim-cell-{i:03d}.jpg"
             write_sidecars(path, cell.camera, frame.depth_m, table_is_world=True,
                            light_toward_world=cell.lighting.toward_light_world)
-            atomic.write_bytes(path, encode_jpeg(frame.rgb[..., ::-1], drawn=True))  # last: a photo is listed only with its camera beside it
+            # Last: a photo is listed only with its camera beside it.
+            atomic.write_bytes(path, encode_jpeg(frame.rgb[..., ::-1], drawn=True))
             written.append(path)
     finally:
         cell.close()

@@ -111,7 +111,8 @@ def test_default_share_is_0_on_demo_table_tops_and_half_once_a_photo_is_among_th
     assert "--procedural-backgrounds 0.0" in summary["command"]
     assert not (tmp_path / "cache" / "table-tops").exists()
     shutil.copy(next((inputs / "backgrounds").iterdir()), drawn / "backgrounds" / "a-photo.jpg")
-    assert _config(inputs, tmp_path / "x", tmp_path / "cache", backgrounds=drawn / "backgrounds").procedural_backgrounds == 0.5
+    mixed = _config(inputs, tmp_path / "x", tmp_path / "cache", backgrounds=drawn / "backgrounds")
+    assert mixed.procedural_backgrounds == 0.5
 
 
 def test_photos_smaller_than_the_images_are_warned_of_only_when_photos_are_used(inputs, tmp_path, capsys):
