@@ -285,8 +285,9 @@ def test_capture_sim_views_give_camera_table_and_light(inputs, tmp_path):
 
     capture_sim(tmp_path / "sim", n=1, seed=2)
     record = json.loads((tmp_path / "sim" / "sim-cell-000.camera.json").read_text())
-    maker = SceneImageMaker(_config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim", split=(1, 0, 0),
-                                    procedural_backgrounds=0.0))
+    config = _config(inputs, tmp_path / "out", backgrounds=tmp_path / "sim", split=(1, 0, 0))
+    assert config.procedural_backgrounds == 0.0  # capture-sim's views are marked: no table tops by default
+    maker = SceneImageMaker(config)
     _, _, scene, _ = maker.compose(0)
     cell = default_camera()
     np.testing.assert_allclose(scene.camera.T_world_cam, cell.T_world_cam)

@@ -78,8 +78,9 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--procedural-backgrounds", type=float, default=None,
               help="Share (0-1) of the images whose background is a procedural table top (wood, laminate, cloth, "
                    "desk; each split its own 24-top bank, kept under --cache-dir) instead of one of --backgrounds; "
-                   "0 = off. Default: 0.5 for photos (on the user path real photos of scenes it never saw scored "
-                   "mAP@0.5 0.480 against 0.422, siblings of its training photos 0.544 against 0.597), 0 when "
+                   "0 = off. Default: 0.5 for photos (on the user path, two training seeds: real photos of scenes it "
+                   "never saw mAP@0.5 0.480 and 0.515 against 0.422 and 0.442 at 0, siblings of its training "
+                   "photos 0.544 and 0.604 against 0.597 and 0.594), 0 when "
                    "synthgen drew every background ('backgrounds demo' or 'capture-sim': half more lost on "
                    "held-out demo images; bench/MODES.md).")
 @click.option("--sprite-cache", type=click.Choice(["on", "off"]), default="on", show_default=True,
