@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 export PYOPENGL_PLATFORM := osmesa
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation train-data train cell-data cell-train grasp-eval clean
+.PHONY: setup sysdeps dataset test bench bench-peer bench-ablation bench-modes train-data train cell-data cell-train grasp-eval clean
 
 setup: sysdeps $(STAMP)
 
@@ -81,6 +81,16 @@ bench-peer: train-data $(PEER_VENV)/.installed
 ABLATION_BUDGET ?= 20m
 bench-ablation: train-data
 	$(BIN)/python -m bench.ablation --data datasets/train --budget $(ABLATION_BUDGET)
+
+## Paste mode against scene mode (bench/modes.py; the table of record is bench/MODES.md): the user path's
+## inputs (the textured YCB scans and real backgrounds of ../shared, else the demo ones) rendered MODES_IMAGES
+## times in each mode, `synthgen train`'s defaults for MODES_BUDGET on each, side by side on one core each, both
+## scored on held-out sets of both modes (seed 404, table tops no training image used); writes
+## runs/bench/modes/modes.json. Re-running resumes every step.
+MODES_BUDGET ?= 40m
+MODES_IMAGES ?= 3000
+bench-modes: setup
+	$(BIN)/python -m bench.modes --budget $(MODES_BUDGET) -n $(MODES_IMAGES)
 
 ## The cell's own detector, trained as the paper trained its own, on its own table: CELL_VIEWS views of the cell's
 ## empty table from its camera (`backgrounds capture-sim`, seed 5000, never a trial's or a tuning seed's scene; a

@@ -13,12 +13,12 @@ depends on the machine's speed, so the table records each row's steps and the lo
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
+
+from bench.training import steps_trained, train_then_score
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench" / "ablation"
@@ -48,27 +48,11 @@ ROWS = {  # name: the flags that differ from today's default recipe
 }
 
 
-def _train_and_score(name: str, flags: list[str], data: Path, heldout: Path, split: str, budget: str,
-                     core: int | None) -> subprocess.Popen:
-    """Start one row: train into OUT/NAME (resumed if there), then score on the held-out split."""
-    run, scored = OUT / name, OUT / f"{name}-eval"
-    synthgen = f"{sys.executable} -m synthgen"
-    script = (f"{synthgen} train --data {data} --out {run} --budget {budget} --device cpu --resume {' '.join(flags)}"
-              f" && {synthgen} eval --weights {run}/best.pt --data {heldout} --split {split} --out {scored} --device cpu")
-    env = {**os.environ, "SYNTHGEN_QUIET": "1"}
-    if core is not None:
-        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    print(f"+ {script}", file=sys.stderr, flush=True)
-    pin = (lambda: os.sched_setaffinity(0, {core})) if core is not None else None
-    return subprocess.Popen(["bash", "-c", script], cwd=ROOT, env=env, preexec_fn=pin)
-
-
 def _row(name: str) -> dict:
     """The figures of one finished row."""
     m = json.loads((OUT / f"{name}-eval" / "eval.json").read_text())
-    log = list(csv.DictReader((OUT / name / "log.csv").open()))
     per = m["per_class"]
-    return {"row": name, "flags": " ".join(ROWS[name]), "steps": int(log[-1]["iterations"]),
+    return {"row": name, "flags": " ".join(ROWS[name]), "steps": steps_trained(OUT / name),
             "mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
             **{f"{k}@{c}": per[c][f"AP@{k[2:]}"] for c in ("ellipse", "rectangle") for k in ("AP0.5", "AP0.5:0.95")}}
 
@@ -99,7 +83,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     OUT.mkdir(parents=True, exist_ok=True)
     for k in range(0, len(names), args.parallel):
         group = names[k:k + args.parallel]
-        runs = [_train_and_score(n, ROWS[n], args.data.resolve(), args.heldout.resolve(), args.split, args.budget,
+        runs = [train_then_score(OUT / n, args.data.resolve(), ROWS[n], args.budget,
+                                 [(args.heldout.resolve(), args.split, OUT / f"{n}-eval")],
                                  core if args.parallel > 1 else None) for core, n in enumerate(group)]
         if any(r.wait() for r in runs):
             sys.exit("error: a row failed (its command is printed above); re-run to resume it")

@@ -50,7 +50,7 @@ YCB = {"master_chef_can": "auto", "tomato_soup_can": "cylinder", "tuna_fish_can"
        "sugar_box": "auto", "pudding_box": "auto", "gelatin_box": "auto", "potted_meat_can": "box",
        "wood_block": "auto", "foam_brick": "auto"}
 USER_CAMERA = dict(camera="custom", width=640, height=480, fx=1067.0)
-SIZES = (16, 64)
+SIZES = (32, 192)  # a window of 160 images: start-up varies by a second or two between runs
 SAMPLE = 32  # images of the configuration that the per-frame figures may draw
 
 

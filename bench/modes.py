@@ -1,0 +1,143 @@
+"""``make bench-modes``: paste mode against scene mode (issue 13) -- the same objects, backgrounds and camera
+rendered both ways, ``synthgen train``'s default recipe trained on each for the same wall-clock budget, side
+by side, and both checkpoints scored on held-out sets of both kinds rendered with another seed, other
+backgrounds and so other distractors. Writes ``runs/bench/modes/modes.json`` and prints the table; the
+table of record is ``bench/MODES.md``. (Each mode's images/s is ``python -m bench dataset`` and ``scene``.)
+
+``python -m bench.modes [--budget 40m] [-n 3000] [--heldout-n 300] [--parallel 2]``
+
+The inputs are the user path of the README's "Your own objects" where ``../shared`` has them: every scan
+of ``../shared/data/ycb-textured`` through ``synthgen meshes add`` (the ten cans and boxes fit; the mug is
+refused), ``synthgen backgrounds import ../shared/data/backgrounds-real``, and the held-out frames' camera
+(640x480, fx 1067); else the demo library on demo backgrounds at the default camera. The held-out sets stand
+the same objects on 16 procedural table tops of their own seed, which no training image used. Every step
+resumes: re-run the command after a stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from bench.training import ROOT, steps_trained, train_then_score
+
+OUT = ROOT / "runs" / "bench" / "modes"
+SHARED = ROOT.parent / "shared" / "data"
+MODES = ("paste", "scene")
+TRAIN_SEED, HELDOUT_SEED = 7, 404
+HELDOUT_BACKGROUNDS = 16
+USER_CAMERA = ["--camera", "custom", "--width", "640", "--height", "480", "--fx", "1067"]
+
+
+def _synthgen(*args: str, refused_ok: bool = False) -> bool:
+    """Run one ``synthgen`` command (quiet); False where it refused its input (exit 2) and ``refused_ok``."""
+    done = subprocess.run([sys.executable, "-m", "synthgen", *args], cwd=ROOT,
+                          env={**os.environ, "SYNTHGEN_QUIET": "1"})
+    if done.returncode == 2 and refused_ok:
+        return False
+    if done.returncode != 0:
+        sys.exit(f"error: `synthgen {' '.join(args)}` failed (exit {done.returncode}); fix it and re-run to resume")
+    return True
+
+
+def _inputs(out: Path) -> tuple[Path, Path, list[str], str]:
+    """The library, the training backgrounds, the camera flags and a description of them, built in ``out`` once."""
+    meshes, backgrounds = out / "meshes", out / "backgrounds"
+    scans, photos = SHARED / "ycb-textured", SHARED / "backgrounds-real"
+    if not (scans.is_dir() and photos.is_dir()):
+        _synthgen("meshes", "demo", "--library", str(meshes), "--if-empty")
+        _synthgen("backgrounds", "demo", "--out", str(backgrounds), "--if-empty")
+        return meshes, backgrounds, [], "the demo library on demo backgrounds, the default camera"
+    added = [scan.parent.name for scan in sorted(scans.glob("*/textured.obj"))
+             if (meshes / scan.parent.name).is_dir()
+             or _synthgen("meshes", "add", str(scan), "--name", scan.parent.name, "--library", str(meshes),
+                          refused_ok=True)]
+    if not any(backgrounds.glob("*.jpg")):
+        _synthgen("backgrounds", "import", str(photos), "--out", str(backgrounds))
+    return (meshes, backgrounds, USER_CAMERA,
+            f"the user path: {len(added)} YCB scans ({', '.join(added)}) on the real backgrounds, 640x480, fx 1067")
+
+
+def _render(meshes: Path, backgrounds: Path, camera: list[str], out: Path, n: int, seed: int, mode: str,
+            held_out: bool) -> Path:
+    """Render (or resume) one dataset: a training set with the default splits, or a held-out test split."""
+    split = ["--split", "0:0:1"] if held_out else []
+    _synthgen("render", "--meshes", str(meshes), "--backgrounds", str(backgrounds), "--out", str(out), "-n", str(n),
+              "--seed", str(seed), "--workers", "2", *camera, "--mode", mode, *split)
+    return out
+
+
+def _scores(eval_dir: Path) -> dict:
+    m = json.loads((eval_dir / "eval.json").read_text())
+    per = m["per_class"]
+    return {"mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
+            "AP50_ellipse": per["ellipse"]["AP@0.5"], "AP50_rectangle": per["rectangle"]["AP@0.5"]}
+
+
+def _f(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"  # None: the set holds no label of that class
+
+
+def _table(rows: list[dict]) -> str:
+    """The rows as the Markdown table of ``bench/MODES.md``."""
+    head = ["trained on", "steps", "own test mAP@0.5"] + [f"held-out {m} mAP@0.5 (0.5:0.95), AP50 ellipse / rectangle"
+                                                        for m in MODES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["mode"], f"{r['steps']:,}", _f(r["own test"]["mAP@0.5"])]
+        for m in MODES:
+            s = r[f"held-out {m}"]
+            cells.append(f"{_f(s['mAP@0.5'])} ({_f(s['mAP@0.5:0.95'])}), {_f(s['AP50_ellipse'])} / "
+                         f"{_f(s['AP50_rectangle'])}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    from synthgen.atomic import write_json
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--budget", default="40m", help="each mode's training budget (synthgen train --budget)")
+    parser.add_argument("-n", type=int, default=3000, help="training images of each mode")
+    parser.add_argument("--heldout-n", type=int, default=300, help="images of each held-out set")
+    parser.add_argument("--out", type=Path, default=OUT, help="inputs, datasets, runs and modes.json go here")
+    parser.add_argument("--parallel", type=int, choices=(1, 2), default=2,
+                        help="2: both modes train at once, each on its own core with one thread")
+    args = parser.parse_args(argv)
+    out = args.out.resolve()
+    meshes, backgrounds, camera, what = _inputs(out)
+    heldout_backgrounds = out / "heldout-backgrounds"
+    _synthgen("backgrounds", "demo", "--out", str(heldout_backgrounds), "--n", str(HELDOUT_BACKGROUNDS),
+              "--seed", str(HELDOUT_SEED), "--if-empty")
+    data = {m: _render(meshes, backgrounds, camera, out / "data" / m, args.n, TRAIN_SEED, m, False) for m in MODES}
+    held_out = {m: _render(meshes, heldout_backgrounds, camera, out / "data" / f"heldout-{m}", args.heldout_n,
+                           HELDOUT_SEED, m, True) for m in MODES}
+    sets = {"own test": None, **{f"held-out {m}": held_out[m] for m in MODES}}
+
+    def scores(mode: str) -> list[tuple[Path, str, Path]]:
+        return [(s or data[mode], "test", out / "eval" / mode / name.replace(" ", "-")) for name, s in sets.items()]
+
+    groups = [MODES] if args.parallel == 2 else [(m,) for m in MODES]
+    for group in groups:
+        runs = [train_then_score(out / "runs" / m, data[m], ["--preset", "cpu"], args.budget, scores(m),
+                                 core if args.parallel == 2 else None) for core, m in enumerate(group)]
+        if any(r.wait() for r in runs):
+            sys.exit("error: a training or its scoring failed (its command is printed above); re-run to resume it")
+        print(f"{', '.join(group)} trained and scored; load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    rows = [{"mode": m, "steps": steps_trained(out / "runs" / m),
+             **{name: _scores(out) for (_, _, out), name in zip(scores(m), sets)}} for m in MODES]
+    write_json(out / "modes.json", {"inputs": what, "budget": args.budget, "images": args.n,
+                                    "heldout_images": args.heldout_n, "train_seed": TRAIN_SEED,
+                                    "heldout_seed": HELDOUT_SEED, "rows": rows})
+    print(f"{what}; {args.n} training images a mode, {args.budget} each; held-out: {args.heldout_n} images a mode, "
+          f"seed {HELDOUT_SEED}, {HELDOUT_BACKGROUNDS} procedural table tops of their own")
+    print(_table(rows))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
