@@ -4,7 +4,8 @@ by side, and both checkpoints scored on held-out sets of both kinds rendered wit
 backgrounds and so other distractors. Writes ``runs/bench/modes/modes.json`` and prints the table; the
 table of record is ``bench/MODES.md``. (Each mode's images/s is ``python -m bench dataset`` and ``scene``.)
 
-``python -m bench.modes [--budget 40m] [-n 3000] [--heldout-n 300] [--parallel 2]``
+``python -m bench.modes [--budget 40m] [-n 3000] [--heldout-n 300] [--seed 0] [--parallel 2]``; ``--seed S``
+trains both again from another seed on the same images (``runs/MODE-seedS``, ``modes-seedS.json``).
 
 The inputs are the user path of the README's "Your own objects" where ``../shared`` has them: every scan
 of ``../shared/data/ycb-textured`` through ``synthgen meshes add`` (the ten cans and boxes fit; the mug is
@@ -104,6 +105,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--budget", default="40m", help="each mode's training budget (synthgen train --budget)")
     parser.add_argument("-n", type=int, default=3000, help="training images of each mode")
     parser.add_argument("--heldout-n", type=int, default=300, help="images of each held-out set")
+    parser.add_argument("--seed", type=int, default=0, help="training seed of both (synthgen train --seed); "
+                        "another seed trains and scores again on the same images, into runs/MODE-seedS")
     parser.add_argument("--out", type=Path, default=OUT, help="inputs, datasets, runs and modes.json go here")
     parser.add_argument("--parallel", type=int, choices=(1, 2), default=2,
                         help="2: both modes train at once, each on its own core with one thread")
@@ -118,23 +121,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
                            HELDOUT_SEED, m, True) for m in MODES}
     sets = {"own test": None, **{f"held-out {m}": held_out[m] for m in MODES}}
 
+    run_name = {m: m if args.seed == 0 else f"{m}-seed{args.seed}" for m in MODES}
+
     def scores(mode: str) -> list[tuple[Path, str, Path]]:
-        return [(s or data[mode], "test", out / "eval" / mode / name.replace(" ", "-")) for name, s in sets.items()]
+        return [(s or data[mode], "test", out / "eval" / run_name[mode] / name.replace(" ", "-"))
+                for name, s in sets.items()]
 
     groups = [MODES] if args.parallel == 2 else [(m,) for m in MODES]
     for group in groups:
-        runs = [train_then_score(out / "runs" / m, data[m], ["--preset", "cpu"], args.budget, scores(m),
-                                 core if args.parallel == 2 else None) for core, m in enumerate(group)]
+        runs = [train_then_score(out / "runs" / run_name[m], data[m], ["--preset", "cpu", "--seed", str(args.seed)],
+                                 args.budget, scores(m), core if args.parallel == 2 else None)
+                for core, m in enumerate(group)]
         if any(r.wait() for r in runs):
             sys.exit("error: a training or its scoring failed (its command is printed above); re-run to resume it")
         print(f"{', '.join(group)} trained and scored; load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
-    rows = [{"mode": m, "steps": steps_trained(out / "runs" / m),
-             **{name: _scores(out) for (_, _, out), name in zip(scores(m), sets)}} for m in MODES]
-    write_json(out / "modes.json", {"inputs": what, "budget": args.budget, "images": args.n,
-                                    "heldout_images": args.heldout_n, "train_seed": TRAIN_SEED,
-                                    "heldout_seed": HELDOUT_SEED, "rows": rows})
-    print(f"{what}; {args.n} training images a mode, {args.budget} each; held-out: {args.heldout_n} images a mode, "
-          f"seed {HELDOUT_SEED}, {HELDOUT_BACKGROUNDS} procedural table tops of their own")
+    rows = [{"mode": m, "steps": steps_trained(out / "runs" / run_name[m]),
+             **{name: _scores(eval_dir) for (_, _, eval_dir), name in zip(scores(m), sets)}} for m in MODES]
+    write_json(out / ("modes.json" if args.seed == 0 else f"modes-seed{args.seed}.json"),
+               {"inputs": what, "budget": args.budget, "images": args.n, "heldout_images": args.heldout_n,
+                "render_seed": TRAIN_SEED, "training_seed": args.seed, "heldout_seed": HELDOUT_SEED, "rows": rows})
+    print(f"{what}; {args.n} training images a mode, {args.budget} each, training seed {args.seed}; held-out: "
+          f"{args.heldout_n} images a mode, seed {HELDOUT_SEED}, on {HELDOUT_BACKGROUNDS} table tops of their own")
     print(_table(rows))
     return rows
 
