@@ -11,8 +11,9 @@ The inputs are the user path of the README's "Your own objects" where ``../share
 of ``../shared/data/ycb-textured`` through ``synthgen meshes add`` (the ten cans and boxes fit; the mug is
 refused), ``synthgen backgrounds import ../shared/data/backgrounds-real``, and the held-out frames' camera
 (640x480, fx 1067); else the demo library on demo backgrounds at the default camera. The held-out sets stand
-the same objects on 16 procedural table tops of their own seed, which no training image used. Every step
-resumes: re-run the command after a stop.
+the same objects on 16 procedural table tops of their own seed, which no training image used. Where
+``../shared/data/real-dev`` is here, each checkpoint's tops found on its four real frames are counted too
+(:mod:`bench.realdev`). Every step resumes: re-run the command after a stop.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench.realdev import REAL_DEV, real_dev_tops
 from bench.training import ROOT, steps_trained, train_then_score
 
 OUT = ROOT / "runs" / "bench" / "modes"
@@ -85,8 +87,8 @@ def _f(value: float | None) -> str:
 
 def _table(rows: list[dict]) -> str:
     """The rows as the Markdown table of ``bench/MODES.md``."""
-    head = ["trained on", "steps", "own test mAP@0.5"] + [f"held-out {m} mAP@0.5 (0.5:0.95), AP50 ellipse / rectangle"
-                                                        for m in MODES]
+    head = (["trained on", "steps", "own test mAP@0.5"]
+            + [f"held-out {m} mAP@0.5 (0.5:0.95), AP50 ellipse / rectangle" for m in MODES] + ["real-dev tops at 0.5"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["mode"], f"{r['steps']:,}", _f(r["own test"]["mAP@0.5"])]
@@ -94,6 +96,8 @@ def _table(rows: list[dict]) -> str:
             s = r[f"held-out {m}"]
             cells.append(f"{_f(s['mAP@0.5'])} ({_f(s['mAP@0.5:0.95'])}), {_f(s['AP50_ellipse'])} / "
                          f"{_f(s['AP50_rectangle'])}")
+        real = r["real-dev"]
+        cells.append(f"{real['found']} of {real['required']}, {real['strays']} strays" if real else "-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -136,7 +140,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             sys.exit("error: a training or its scoring failed (its command is printed above); re-run to resume it")
         print(f"{', '.join(group)} trained and scored; load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
     rows = [{"mode": m, "steps": steps_trained(out / "runs" / run_name[m]),
-             **{name: _scores(eval_dir) for (_, _, eval_dir), name in zip(scores(m), sets)}} for m in MODES]
+             **{name: _scores(eval_dir) for (_, _, eval_dir), name in zip(scores(m), sets)},
+             "real-dev": real_dev_tops(out / "runs" / run_name[m] / "best.pt") if REAL_DEV.is_dir() else None}
+            for m in MODES]
     write_json(out / ("modes.json" if args.seed == 0 else f"modes-seed{args.seed}.json"),
                {"inputs": what, "budget": args.budget, "images": args.n, "heldout_images": args.heldout_n,
                 "render_seed": TRAIN_SEED, "training_seed": args.seed, "heldout_seed": HELDOUT_SEED, "rows": rows})
