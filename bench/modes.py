@@ -31,7 +31,7 @@ from bench.training import ROOT, steps_trained, train_then_score
 OUT = ROOT / "runs" / "bench" / "modes"
 SHARED = ROOT.parent / "shared" / "data"
 MODES = ("paste", "scene")
-TRAIN_SEED, HELDOUT_SEED = 7, 404
+RENDER_SEED, HELDOUT_SEED = 7, 404
 HELDOUT_BACKGROUNDS = 16
 USER_CAMERA = ["--camera", "custom", "--width", "640", "--height", "480", "--fx", "1067"]
 
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     heldout_backgrounds = out / "heldout-backgrounds"
     _synthgen("backgrounds", "demo", "--out", str(heldout_backgrounds), "--n", str(HELDOUT_BACKGROUNDS),
               "--seed", str(HELDOUT_SEED), "--if-empty")
-    data = {m: _render(meshes, backgrounds, camera, out / "data" / m, args.n, TRAIN_SEED, m, False) for m in MODES}
+    data = {m: _render(meshes, backgrounds, camera, out / "data" / m, args.n, RENDER_SEED, m, False) for m in MODES}
     held_out = {m: _render(meshes, heldout_backgrounds, camera, out / "data" / f"heldout-{m}", args.heldout_n,
                            HELDOUT_SEED, m, True) for m in MODES}
     sets = {"own test": None, **{f"held-out {m}": held_out[m] for m in MODES}}
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for m in MODES]
     write_json(out / ("modes.json" if args.seed == 0 else f"modes-seed{args.seed}.json"),
                {"inputs": what, "budget": args.budget, "images": args.n, "heldout_images": args.heldout_n,
-                "render_seed": TRAIN_SEED, "training_seed": args.seed, "heldout_seed": HELDOUT_SEED, "rows": rows})
+                "render_seed": RENDER_SEED, "training_seed": args.seed, "heldout_seed": HELDOUT_SEED, "rows": rows})
     print(f"{what}; {args.n} training images a mode, {args.budget} each, training seed {args.seed}; held-out: "
           f"{args.heldout_n} images a mode, seed {HELDOUT_SEED}, on {HELDOUT_BACKGROUNDS} table tops of their own")
     print(_table(rows))
