@@ -55,10 +55,11 @@ def _inputs(out: Path) -> tuple[Path, Path, list[str], str]:
         _synthgen("meshes", "demo", "--library", str(meshes), "--if-empty")
         _synthgen("backgrounds", "demo", "--out", str(backgrounds), "--if-empty")
         return meshes, backgrounds, [], "the demo library on demo backgrounds, the default camera"
-    added = [scan.parent.name for scan in sorted(scans.glob("*/textured.obj"))
-             if (meshes / scan.parent.name).is_dir()
-             or _synthgen("meshes", "add", str(scan), "--name", scan.parent.name, "--library", str(meshes),
-                          refused_ok=True)]
+    for scan in sorted(scans.glob("*/textured.obj")):  # as the README's loop: a scan that is no primitive is refused
+        if not (meshes / scan.parent.name).is_dir():
+            _synthgen("meshes", "add", str(scan), "--name", scan.parent.name, "--library", str(meshes),
+                      refused_ok=True)
+    added = sorted(p.name for p in meshes.iterdir() if p.is_dir())
     if not any(backgrounds.glob("*.jpg")):
         _synthgen("backgrounds", "import", str(photos), "--out", str(backgrounds))
     return (meshes, backgrounds, USER_CAMERA,

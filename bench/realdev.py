@@ -24,27 +24,29 @@ REAL_DEV = ROOT.parent / "shared" / "data" / "real-dev"
 SCORE, FOUND_IOU, STRAY_IOU = 0.5, 0.5, 0.3
 
 
+def _overlap(detection, mark: dict) -> float:
+    """IoU of a detection with a mark of its class (0 for a mark of the other class)."""
+    from synthgen.geometry.iou import ellipse_iou, rbox_iou
+
+    if detection.shape != mark["shape"]:
+        return 0.0
+    return (ellipse_iou if mark["shape"] == "ellipse" else rbox_iou)(detection.rbox, mark["rbox"])
+
+
 def real_dev_tops(weights: str | Path) -> dict:
     """``{"found", "required", "strays"}`` of ``weights`` on real-dev (its README: ``labels.json``)."""
     import detector
-    from synthgen.geometry.iou import ellipse_iou, rbox_iou
 
     frames = json.loads((REAL_DEV / "labels.json").read_text())["frames"]
     model = detector.load(weights, device="cpu")
     found = required = strays = 0
     for frame, marks in frames.items():
         detections = [d for d in model.detect(cv2.imread(str(REAL_DEV / f"{frame}-color.png"))) if d.score >= SCORE]
-
-        def overlap(d, mark) -> float:
-            if d.shape != mark["shape"]:
-                return 0.0
-            return (ellipse_iou if mark["shape"] == "ellipse" else rbox_iou)(d.rbox, mark["rbox"])
-
         for mark in marks:
             if mark["required"]:
                 required += 1
-                found += any(overlap(d, mark) >= FOUND_IOU for d in detections)
-        strays += sum(all(overlap(d, mark) < STRAY_IOU for mark in marks) for d in detections)
+                found += any(_overlap(d, mark) >= FOUND_IOU for d in detections)
+        strays += sum(all(_overlap(d, mark) < STRAY_IOU for mark in marks) for d in detections)
     return {"found": found, "required": required, "strays": strays}
 
 
