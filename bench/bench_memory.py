@@ -14,15 +14,10 @@ import threading
 import time
 from pathlib import Path
 
-from bench import Row
+from bench import SHARED, Row, add_textured_scans
 from synthgen.dataset.config import RenderConfig
 from synthgen.memory import WORKER_BUDGET_BYTES
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
-SCANS = {"master_chef_can": "cylinder", "tomato_soup_can": "cylinder", "tuna_fish_can": "cylinder",
-         "cracker_box": "box", "sugar_box": "box", "pudding_box": "box", "gelatin_box": "box",
-         "potted_meat_can": "box", "wood_block": "box", "foam_brick": "box"}
 IMAGES = 600
 
 _SPRITE_TIMER = """
@@ -46,14 +41,6 @@ for viewpoint in fibonacci_viewpoints(30, ViewSpec.parse("30:90", "0.4:1.2", "-1
     cpu.append(time.process_time() - t)
 print(np.median(cpu[5:]))
 """
-
-
-def _library(out: Path) -> Path:
-    from synthgen.meshes.library import add
-
-    for name, kind in SCANS.items():
-        add(SHARED / "ycb-textured" / name / "textured.obj", name=name, kind=kind, library=out)
-    return out
 
 
 def _children_rss_mb(pid: int) -> dict[int, float]:
@@ -113,7 +100,8 @@ def run() -> list[Row]:
     budget = WORKER_BUDGET_BYTES / 2**20
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp:
         tmp = Path(tmp)
-        scans, demo_library = _library(tmp / "scans"), tmp / "demo"
+        scans, demo_library = tmp / "scans", tmp / "demo"
+        add_textured_scans(scans)
         demo(demo_library)
         backgrounds = tmp / "backgrounds"
         import_backgrounds(SHARED / "backgrounds-real", backgrounds)

@@ -3,10 +3,9 @@ per image (the robust figure where other jobs share the cores), pyrender's own s
 light maps used instead, label exactness in settled scenes, and the plain-photo choice.
 
 Inputs are those of the user path where they are present: the ten textured YCB cans and boxes of
-``../shared/data/ycb-textured`` (imported here; kinds given for the three whose fit the library refuses
-today) and the real backgrounds of ``../shared/data/backgrounds-real``, with the held-out frames' camera
-(640x480, fx 1067); else the demo library and demo backgrounds. Rates are marginal over two runs, as in
-``bench dataset``.
+``../shared/data/ycb-textured`` (imported as ``synthgen meshes add`` does, each kind fitted) and the real
+backgrounds of ``../shared/data/backgrounds-real``, with the held-out frames' camera (640x480, fx 1067); else
+the demo library and demo backgrounds. Rates are marginal over two runs, as in ``bench dataset``.
 
 The plain-photo choice is measured by a cheap proxy of realism: the detail left in the table around the
 objects (mean |Laplacian| of the grey image off the objects) in each variant, against the same measure of
@@ -28,13 +27,12 @@ import numpy as np
 import pyrender
 from OpenGL import GL
 
-from bench import Row
-from bench.bench_dataset import ROOT, _inputs, _rate
+from bench import SHARED, Row, add_textured_scans
+from bench.bench_dataset import _inputs, _rate
 from synthgen.dataset.backgrounds import import_backgrounds
 from synthgen.dataset.augment import photometric
 from synthgen.dataset.config import RenderConfig
 from synthgen.dataset.scene_mode import SUPERSAMPLE, SceneImageMaker, scene_labels
-from synthgen.meshes.library import add
 from synthgen.render.camera import make_camera
 from synthgen.render.exactness import (BODY_RGB, MARK_LIGHTING, MARK_RGB, coverage_accuracy, marked_object,
                                        seen_whole)
@@ -44,11 +42,6 @@ from synthgen.render.shadows import shadow_maps
 from synthgen.render.viewpoints import Viewpoint
 from synthgen.scene import ObjectPose, Scene
 
-DATA = ROOT.parent / "shared" / "data"
-#: The ten cans and boxes of the user path, with the kind to force where the library's fit refuses the scan.
-YCB = {"master_chef_can": "auto", "tomato_soup_can": "cylinder", "tuna_fish_can": "cylinder", "cracker_box": "auto",
-       "sugar_box": "auto", "pudding_box": "auto", "gelatin_box": "auto", "potted_meat_can": "box",
-       "wood_block": "auto", "foam_brick": "auto"}
 USER_CAMERA = dict(camera="custom", width=640, height=480, fx=1067.0)
 SIZES = (32, 192)  # a window of 160 images: start-up varies by a second or two between runs
 SAMPLE = 32  # images of the configuration that the per-frame figures may draw
@@ -56,11 +49,10 @@ SAMPLE = 32  # images of the configuration that the per-frame figures may draw
 
 def _user_inputs(tmp: Path) -> tuple[Path, Path, str]:
     """The user path's library and backgrounds where the shared data is here, else the demo ones."""
-    if not (DATA / "ycb-textured").is_dir() or not (DATA / "backgrounds-real").is_dir():
+    if not (SHARED / "ycb-textured").is_dir() or not (SHARED / "backgrounds-real").is_dir():
         return _inputs(tmp)
-    for name, kind in YCB.items():
-        add(DATA / "ycb-textured" / name / "textured.obj", name=name, kind=kind, library=tmp / "ycb")
-    import_backgrounds(DATA / "backgrounds-real", tmp / "real-backgrounds")
+    add_textured_scans(tmp / "ycb")
+    import_backgrounds(SHARED / "backgrounds-real", tmp / "real-backgrounds")
     return tmp / "ycb", tmp / "real-backgrounds", "the 10 textured YCB cans and boxes on the real backgrounds"
 
 
@@ -221,7 +213,7 @@ def run() -> list[Row]:
         plain = {variant: _plain_photo_figures(sample.replace(plain_photo=variant), 24)
                  for variant in ("backdrop", "texture")}
         load = max(load, os.getloadavg()[0])
-    real_detail, real_frames = _real_table_detail(DATA / "real-dev") if (DATA / "real-dev").is_dir() else (math.nan, 0)
+    real_detail, real_frames = _real_table_detail(SHARED / "real-dev") if (SHARED / "real-dev").is_dir() else (math.nan, 0)
     setting = f"640x480 JPEG, shadows, 1-6 objects, 2 workers, {what}"
     shared = f"load average up to {load:.1f} on {os.cpu_count()} cores during the run (other jobs share them)"
     rows += [
