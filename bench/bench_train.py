@@ -5,7 +5,10 @@ defaults, run four ways on a 640x480 dataset of the demo objects --
 * one process with every core's thread (``--processes 1``),
 * ``--processes 2``: two processes with one thread each, sharing each batch (DDP, gloo; what ``torchrun
   --nproc_per_node 2`` starts too),
-* one process with one thread and one data-loading process (``--processes 1 --workers 1``).
+* one process with one thread and one data-loading process (``--processes 1 --workers 1``);
+
+and ``--processes 2`` once more in fp32 (``--no-mixed-precision``), against the default's half precision
+where the CPU computes bf16 natively (AVX512-BF16 or AMX).
 
 Each run trains :data:`EPOCHS` epochs of :data:`IMAGES` images with no validation split, so an epoch's
 seconds in ``log.csv`` are training alone; the rate is the images of the later epochs over their seconds
@@ -43,11 +46,11 @@ def _dataset(out: Path) -> Path:
     return out / "data"
 
 
-def _rate(data: Path, out: Path, threads: int, processes: int, workers: int = 0) -> float:
+def _rate(data: Path, out: Path, threads: int, processes: int, workers: int = 0, *flags: str) -> float:
     """Training images/s of the later epochs of ``synthgen train --epochs EPOCHS`` run this way."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "SYNTHGEN_QUIET": "1"}
     subprocess.run([sys.executable, "-m", "synthgen", "train", "--data", str(data), "--out", str(out), "--epochs",
-                    str(EPOCHS), "--device", "cpu", "--workers", str(workers), "--processes", str(processes)],
+                    str(EPOCHS), "--device", "cpu", "--workers", str(workers), "--processes", str(processes), *flags],
                    env=env, check=True, capture_output=True)
     with open(out / "log.csv") as f:
         seconds = [float(row["seconds"]) for row in csv.DictReader(f)][1:]
@@ -55,6 +58,8 @@ def _rate(data: Path, out: Path, threads: int, processes: int, workers: int = 0)
 
 
 def run() -> list[Row]:
+    from detector.detect import load_checkpoint
+
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
         tmp = Path(tmp)
@@ -68,6 +73,9 @@ def run() -> list[Row]:
         loads.append(os.getloadavg()[0])
         loader = _rate(data, tmp / "loader", 1, 1, workers=1)
         loads.append(os.getloadavg()[0])
+        fp32 = _rate(data, tmp / "fp32", 1, 2, 0, "--no-mixed-precision")
+        loads.append(os.getloadavg()[0])
+        precision = load_checkpoint(tmp / "ddp" / "last.pt")["args"]["precision"]
     setting = f"cpu preset defaults, 640x480 demo set, batch 8; load average {min(loads):.1f}-{max(loads):.1f}"
     return [
         Row("training images/s, one process, one thread", one, "img/s", setting),
@@ -76,4 +84,6 @@ def run() -> list[Row]:
             f"{ddp / threads:.2f}x one process with {cores} threads"),
         Row("training images/s, one process x 1 thread, one data-loading process (--workers 1)", loader, "img/s",
             f"{loader / one:.2f}x the same without it (first row)"),
+        Row("training images/s, 2 processes x 1 thread, fp32 (--no-mixed-precision)", fp32, "img/s",
+            f"the default (the network in {precision}): {ddp / fp32:.2f}x"),
     ]

@@ -80,6 +80,11 @@ from synthgen.options import SEED
               help="The chance that a training item is a mosaic of four images, one per quadrant about a random "
                    "point (YOLOv4's; labels the quadrants cut are ignored). 0.5 lost in 40 minutes: held-out mAP@0.5 "
                    "0.361 against 0.418-0.451 for three seeds of the default (bench/ABLATION.md).")
+@click.option("--mixed-precision/--no-mixed-precision", default=True, show_default=True,
+              help="Run the network in half precision where the device computes it natively: fp16 on CUDA, bf16 on "
+                   "a CPU with AVX512-BF16 or AMX (fp32 elsewhere); weights, loss and optimiser stay fp32. On this "
+                   "machine's cores bf16 took 26 % more steps in 40 minutes and led fp32 on held-out sets: mAP@0.5 "
+                   "0.708 and 0.636 against 0.675 and 0.600, one seed (bench/ABLATION.md).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--processes", type=int, default=None,
@@ -90,8 +95,8 @@ from synthgen.options import SEED
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
-          positive_iou, box_loss, neighbour_cells, iou_objectness, anchor_fit, head_residual, width, rect, mosaic, seed,
-          workers, processes, no_augment, resume):
+          positive_iou, box_loss, neighbour_cells, iou_objectness, anchor_fit, head_residual, width, rect, mosaic,
+          mixed_precision, seed, workers, processes, no_augment, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (on a multi-core CPU, or under torchrun:
     in several processes)."""
     from detector import ddp
@@ -105,7 +110,7 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
                          augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                          neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, anchor_fit=anchor_fit,
                          rect=rect, head_residual=head_residual, lr_schedule=lr_schedule, box_loss=box_loss,
-                         mosaic=mosaic, width=width)
+                         mosaic=mosaic, width=width, mixed_precision=mixed_precision)
     val = summary.get("val_mAP@0.5")
     click.echo(f"epoch {summary.get('epoch')}: loss {summary.get('loss', float('nan')):.4f}"
                + (f", val mAP@0.5 {val:.3f}" if val is not None else "") + f"; checkpoints in {out}/")

@@ -62,7 +62,7 @@ import torch
 from detector import ddp
 from detector.anchors import fit_anchors
 from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate, load_split, training_canvas
-from detector.detect import Detector, load_checkpoint, resolve_device
+from detector.detect import Detector, half_precision, load_checkpoint, resolve_device
 from detector.ema import WeightAverage
 from detector.evaluate import compute_metrics, run_detector
 from detector.loss import ANGLE_LOSSES, BOX_LOSSES, detection_loss
@@ -229,7 +229,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           positive_iou: float | None = 0.35, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, anchor_fit: bool = True, rect: bool = True,
           head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
-          mosaic: float = 0.0, width: float | None = None) -> dict:
+          mosaic: float = 0.0, width: float | None = None, mixed_precision: bool = True) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -248,6 +248,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``cosine`` (module docstring). ``box_loss``: ``terms`` or ``probiou`` (:mod:`detector.loss`).
     ``mosaic``: the chance that a training item is a mosaic of four images (:func:`detector.data.mosaic`).
     ``width``: the backbone's channel multiplier instead of the preset's (:mod:`detector.darknet53`).
+    ``mixed_precision``: run the network in the device's fast half precision where it has one
+    (:func:`detector.detect.half_precision`); the weights, the loss and the optimiser stay fp32.
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -333,10 +335,11 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         step_rule = torch.optim.SGD(groups, lr=lr, momentum=momentum, nesterov=True)
     else:
         step_rule = torch.optim.AdamW(groups, lr=lr, betas=(momentum, 0.999))
-    use_amp = dev.type == "cuda"
+    on_gpu = dev.type == "cuda"
     if workers is None:  # decoding and warping keep a GPU waiting; on the CPU they would only compete
-        workers = min(8, os.cpu_count() or 1) if use_amp else 0
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+        workers = min(8, os.cpu_count() or 1) if on_gpu else 0
+    half = half_precision(dev) if mixed_precision else None
+    scaler = torch.amp.GradScaler("cuda", enabled=half == torch.float16)  # bf16 keeps fp32's range: no scaling
     history, epoch, best, spent_s = [], 0, -math.inf, 0.0
     schedule = {"budget_s": None if epochs else budget or DEFAULT_BUDGET_S, "total": None}
     if ckpt is not None:
@@ -374,7 +377,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             "positive_iou": positive_iou, "optimizer": optimizer, "average": average,
             "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness, "anchor_fit": anchor_fit,
             "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule, "box_loss": box_loss,
-            "mosaic": mosaic, "width": width, "canvas": list(canvas), "processes": world}
+            "mosaic": mosaic, "width": width, "canvas": list(canvas), "processes": world,
+            "precision": str(half or torch.float32).removeprefix("torch.")}
     summary, state = (history[-1] if history else {}), None
     iteration = summary.get("iterations", 0)
     while plan.go_on(iteration):
@@ -382,7 +386,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         dataset.set_epoch(epoch)
         batches = list(MixedBatches(sizes, fractions, batch, np.random.default_rng([seed, epoch])))
         loader = torch.utils.data.DataLoader(dataset, batch_sampler=ddp.ShardedBatches(batches, rank, world),
-                                             collate_fn=collate, num_workers=workers, pin_memory=use_amp)
+                                             collate_fn=collate, num_workers=workers, pin_memory=on_gpu)
         trained.train()
         sums: dict[str, float] = {}
         epochs_planned = math.ceil(plan.total / steps_per_epoch) if plan.total else "?"
@@ -395,8 +399,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             for group in step_rule.param_groups:
                 group["lr"] = rate
             x = images.to(dev, non_blocking=True).float() / 255
-            with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
-                raw = trained(x)
+            with torch.autocast(device_type=dev.type, dtype=half or torch.float32, enabled=half is not None):
+                raw = trained(x).float()
             loss, terms = detection_loss(raw, labels.to(dev), model.anchors, angle_loss, positive_iou=positive_iou,
                                           cell_margin=config.cell_margin, iou_objectness=iou_objectness,
                                           box_loss=box_loss, anchor_fit=anchor_fit)

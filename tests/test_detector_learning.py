@@ -13,7 +13,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from detector.detect import detect, load, load_checkpoint
+from detector.detect import detect, half_precision, load, load_checkpoint
 from synthgen.pictures import SHAPE_COLOURS_BGR
 from detector.evaluate import evaluate
 from detector.train import train
@@ -73,6 +73,25 @@ def test_cpu_preset_overfits_eight_rendered_images(rendered8, trained, tmp_path)
     log = (trained / "log.csv").read_text().splitlines()
     assert len(log) == 61 and log[0].startswith("epoch,iterations,lr,loss")
     assert cv2.imread(str(trained / "curves.png")) is not None
+
+
+def test_mixed_precision_computes_in_the_devices_half_type_and_learns_as_fp32_does(rendered8, trained, tmp_path):
+    """Where the CPU has native bf16 the network runs in it (the run records it, and its losses are not fp32's
+    bit for bit); --no-mixed-precision trains in fp32. Both overfit the eight images, with first losses alike."""
+    half = half_precision(torch.device("cpu"))
+    mixed = load_checkpoint(trained / "last.pt")
+    assert mixed["args"]["precision"] == ("bfloat16" if half is torch.bfloat16 else "float32")
+    out = tmp_path / "fp32"
+    train(rendered8, preset="cpu", out=out, epochs=60, batch=8, img=160, lr=2e-2, burn_in=10, augment=False,
+          positive_iou=None, rect=True, mixed_precision=False)
+    full = load_checkpoint(out / "last.pt")
+    assert full["args"]["precision"] == "float32"
+    first = [ckpt["history"][0]["loss"] for ckpt in (mixed, full)]
+    assert first[0] == pytest.approx(first[1], rel=0.02)
+    if half is not None:
+        assert first[0] != first[1], "the mixed run computed in fp32"
+    metrics = evaluate(out / "last.pt", rendered8, split="train", out=tmp_path / "eval", device="cpu")
+    assert metrics["mAP@0.5"] >= 0.9, metrics
 
 
 def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
