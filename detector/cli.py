@@ -83,8 +83,8 @@ from synthgen.options import SEED
 @click.option("--mixed-precision/--no-mixed-precision", default=True, show_default=True,
               help="Run the network in half precision where the device computes it natively: fp16 on CUDA, bf16 on "
                    "a CPU with AVX512-BF16 or AMX (fp32 elsewhere); weights, loss and optimiser stay fp32. On this "
-                   "machine's cores bf16 took 26 % more steps in 40 minutes and led fp32 on held-out sets: mAP@0.5 "
-                   "0.708 and 0.636 against 0.675 and 0.600, one seed (bench/ABLATION.md).")
+                   "machine's cores bf16 took 26-34 % more steps in 40 minutes and led fp32 on both held-out sets at "
+                   "two seeds: mAP@0.5 0.594-0.708 against 0.580-0.675 (bench/ABLATION.md).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--workers", type=int, default=None, help="Data-loading processes (default: 0 on CPU, 8 with CUDA).")
 @click.option("--processes", type=int, default=None,
