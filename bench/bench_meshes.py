@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from bench import Row
+from bench import SHARED, Row
 from synthgen.meshes.canonical import canonical_frame
 from synthgen.meshes.demo import DEMO_OBJECTS, demo
 from synthgen.meshes.fitting import fit_all
@@ -18,7 +18,7 @@ from synthgen.meshes.library import import_mesh
 from synthgen.meshes.load import load_source
 from synthgen.meshes.primitive import primitive_size
 
-YCB = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycb"
+YCB = SHARED / "ycb"
 # Robust sizes from the YCB folder's README (mm), middle of the stated ranges.
 README_MM = {"MasterChefCan": (101.0, 101.0, 139.0), "CrackerBox": (71.0, 163.0, 213.0),
              "GelatinBox": (29.0, 73.0, 89.0)}

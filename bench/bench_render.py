@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import Row
+from bench import SHARED, Row
 from synthgen.render.appearance import FIXED_APPEARANCE, sample_appearance
 from synthgen.render.camera import make_camera
 from synthgen.render.exactness import measure_label_accuracy
@@ -17,7 +17,7 @@ from synthgen.render.lighting import FIXED_LIGHTING, sample_lighting
 from synthgen.render.sprites import SpriteCache
 from synthgen.render.viewpoints import ViewSpec, fibonacci_viewpoints
 
-YCB = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycb"
+YCB = SHARED / "ycb"
 N_VIEWS = 24
 
 

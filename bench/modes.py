@@ -25,11 +25,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench import SHARED
 from bench.realdev import REAL_DEV, real_dev_tops
 from bench.training import ROOT, steps_trained, train_then_score
 
 OUT = ROOT / "runs" / "bench" / "modes"
-SHARED = ROOT.parent / "shared" / "data"
 MODES = ("paste", "scene")
 RENDER_SEED, HELDOUT_SEED = 7, 404
 HELDOUT_BACKGROUNDS = 16

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import cv2
 
-from bench.training import ROOT
+from bench import SHARED
 
-REAL_DEV = ROOT.parent / "shared" / "data" / "real-dev"
+REAL_DEV = SHARED / "real-dev"
 SCORE, FOUND_IOU, STRAY_IOU = 0.5, 0.5, 0.3
 
 

@@ -49,8 +49,8 @@ def resolve_device(device: str = "auto") -> torch.device:
 
 def half_precision(device: torch.device) -> torch.dtype | None:
     """The autocast type a device computes fast: fp16 on CUDA, bf16 on a CPU with native bf16 arithmetic
-    (AVX512-BF16 or AMX: a training step of the cpu preset here 105 against 157 ms in fp32, one thread);
-    None where half precision would be emulated and slower."""
+    (AVX512-BF16 or AMX; ``python -m bench train`` rates it against fp32); None where half precision would be
+    emulated and slower."""
     if device.type == "cuda":
         return torch.float16
     if device.type == "cpu" and (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()):
