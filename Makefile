@@ -97,11 +97,11 @@ bench-modes: setup
 ## table top, light and distractors each, as the trials draw them), then CELL_IMAGES scene-mode images of the demo
 ## library standing on those tables and seen from that camera, then `synthgen train` with its defaults. Against
 ## `make train`'s recipe (demo backgrounds, paste mode; both trained in one process for 40 minutes) it delivered 114
-## of 120 single objects against 102 and 14 of 20 clutter piles against 7; with the planner mended since (protocol
-## 7, ZED-like depth), 118, 20 of 20 and 40 of 40 fed objects, on an unchosen seed 117, 18 and 40; this target
-## from a clean clone (its detector trained here in two processes) 118, 18 of 20 and 38 of 40 (bench/GRASP.md).
+## of 120 single objects against 102 and 14 of 20 clutter piles against 7. 240 views, not 48: with ZED-like depth
+## 120 of 120, 19 of 20 piles and 40 of 40 fed objects on seed 0 (48 views: 119, 17, 39), 119, 20 and 40 of 40 on
+## seed 1 (118, 20, 35 of the 36 put down); box-top F1 on the tuning seeds 0.822 against 0.724 (bench/GRASP.md).
 ## Re-running resumes the render and the training.
-CELL_VIEWS ?= 48
+CELL_VIEWS ?= 240
 CELL_IMAGES ?= 3000
 cell-data: setup
 	$(BIN)/synthgen meshes demo --if-empty

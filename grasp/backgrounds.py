@@ -26,7 +26,7 @@ from synthgen.errors import UserError
 from synthgen.progress import progress
 
 
-def capture_sim(out: str | Path = "backgrounds", n: int = 24, seed: int = 0, scenery: Scenery | None = None) -> list[Path]:
+def capture_sim(out: str | Path, n: int, seed: int = 0, scenery: Scenery | None = None) -> list[Path]:
     """Write ``n`` JPEG views of the cell's table to ``out`` (``sim-cell-NNN.jpg``); return their paths."""
     if n < 1:
         raise UserError(f"--n must be at least 1 (got {n})")

@@ -209,7 +209,8 @@ def backgrounds_import(source, out, short_side, every, max_hamming, limit):
 
 @backgrounds.command("capture-sim")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("backgrounds"), show_default=True)
-@click.option("--n", "n", type=int, default=24, show_default=True)
+@click.option("--n", "n", type=int, default=240, show_default=True,
+              help="Views; 240 trained the cell's detector to grasp better than 48 (bench/GRASP.md).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 def backgrounds_capture_sim(out, n, seed):
     """Capture empty-table views from the grasp cell's camera (new lighting and table top each).
