@@ -98,8 +98,9 @@ bench-modes: setup
 ## library standing on those tables and seen from that camera, then `synthgen train` with its defaults. Against
 ## `make train`'s recipe (demo backgrounds, paste mode; both trained in one process for 40 minutes) it delivered 114
 ## of 120 single objects against 102 and 14 of 20 clutter piles against 7. 240 views, not 48: with ZED-like depth
-## 120 of 120, 19 of 20 piles and 40 of 40 fed objects on seed 0 (48 views: 119, 17, 39), 119, 20 and 40 of 40 on
-## seed 1 (118, 20, 35 of the 36 put down); box-top F1 on the tuning seeds 0.822 against 0.724 (bench/GRASP.md).
+## 120 of 120, 19 of 20 piles and 40 of 40 fed objects on seed 0 (48 views: 119, 17, 39), 119, 20 and 40 on seed 1
+## (118, 20, 35), and on seed 2, run after the choice, 119, 20 and 39 (116, 19, 39); box-top F1 at the thresholds
+## chosen on the tuning seeds 0.822 against 0.724 (bench/GRASP.md).
 ## Re-running resumes the render and the training.
 CELL_VIEWS ?= 240
 CELL_IMAGES ?= 3000
