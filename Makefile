@@ -41,20 +41,27 @@ test: setup
 bench: setup
 	$(BIN)/python -m bench
 
-## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on the demo backgrounds,
-## rendered (or resumed) first by train-data -- 3,000, the size the training budget is stated for (in a
-## 20-minute budget 300 images scored higher on a held-out set of the same objects: bench/ABLATION.md; at 40
-## minutes this is not measured). Then evaluate it beside the classical baseline on its test split (its own
-## renders and backgrounds). Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
+## Train the cpu detector on datasets/train: TRAIN_IMAGES images of the demo library on TRAIN_BACKGROUNDS demo
+## backgrounds (a superset of make dataset's 24, in their own folder), each object rendered from TRAIN_VIEWPOINTS
+## views, rendered (or resumed) first by train-data. In the 40-minute budget 12,000 images at 256 views on 240
+## backgrounds, each read about 12 times, scored held-out mAP@0.5 0.768-0.792 against 0.665-0.709 for 3,000 at 64
+## views on 24 backgrounds, each read about 53 times (bench/ABLATION.md, "make train under today's defaults, and
+## fresh data again"); 95 % of the images train, 300 validate and 300 test.
+## Then evaluate it beside the classical baseline on its test split (its own renders and backgrounds).
+## Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
 ## remaining time. No tuning flags: `synthgen train`'s defaults are the best recipe measured (cpu preset at
-## 256 px on the fitted rectangle, SGD --lr 1e-2, --positive-iou 0.35, --anchor-fit, weight average;
-## bench/ABLATION.md) and its default budget, 40 minutes of wall-clock time to which the schedule, warm-up and
-## decay are fitted.
-TRAIN_IMAGES ?= 3000
+## 256 px on the fitted rectangle, SGD --lr 1e-2, --positive-iou 0.35, --anchor-fit, weight average, bf16, one
+## process per core; bench/ABLATION.md) and its default budget, 40 minutes of wall-clock time to which the
+## schedule, warm-up and decay are fitted.
+TRAIN_IMAGES ?= 12000
+TRAIN_VIEWPOINTS ?= 256
+TRAIN_BACKGROUNDS ?= 240
+TRAIN_SPLIT ?= 0.95:0.025:0.025
 train-data: setup
 	$(BIN)/synthgen meshes demo --if-empty
-	$(BIN)/synthgen backgrounds demo --out backgrounds --if-empty
-	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds --out datasets/train -n $(TRAIN_IMAGES) --seed 0 --workers $(WORKERS)
+	$(BIN)/synthgen backgrounds demo --out backgrounds-train --n $(TRAIN_BACKGROUNDS) --if-empty
+	$(BIN)/synthgen render --meshes meshes --backgrounds backgrounds-train --out datasets/train -n $(TRAIN_IMAGES) \
+		--viewpoints $(TRAIN_VIEWPOINTS) --split $(TRAIN_SPLIT) --seed 0 --workers $(WORKERS)
 train: train-data
 	$(BIN)/synthgen train --data datasets/train --preset cpu --out runs/train --resume
 	$(BIN)/synthgen eval --weights runs/train/best.pt --weights classical --data datasets/train --split test --out runs/eval
