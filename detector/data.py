@@ -185,10 +185,12 @@ def hsv_jitter(image: np.ndarray, rng: np.random.Generator, aug: Augmentation) -
 
 
 def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Generator | None = None,
-            aug: Augmentation = Augmentation(), canvas: tuple[int, int] | None = None
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            aug: Augmentation = Augmentation(), canvas: tuple[int, int] | None = None,
+            ignore: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Letterbox (and, given ``rng``, augment) one image and its labels ``(N, 6)``: the longer side scaled
     to ``size``, centred on ``canvas`` (width, height; default the ``size`` square), which must hold it.
+    The augmentation keeps every label on the canvas but those ``ignore`` flags (neither targets nor
+    false positives, so they may leave it).
 
     Returns the canvas image (height, width, 3), the labels in canvas px, and the similarity A (2x3) that
     maps image px to canvas px (its inverse brings detections back).
@@ -198,7 +200,8 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     A = as_homogeneous(letterbox_matrix(w, h, size, canvas))
     labels = np.asarray(labels, dtype=np.float64).reshape(-1, 6)
     if rng is not None:
-        A = augment_matrix(rng, canvas, transform_rbox(labels[:, 1:], A).reshape(-1, 5), aug) @ A
+        kept = labels if ignore is None else labels[~np.asarray(ignore, dtype=bool)]
+        A = augment_matrix(rng, canvas, transform_rbox(kept[:, 1:], A).reshape(-1, 5), aug) @ A
     canvas = warp(image, A, canvas)
     if rng is not None:
         canvas = hsv_jitter(canvas, rng, aug)
@@ -273,7 +276,7 @@ class RboxDataset(torch.utils.data.Dataset):
         """Record ``i`` letterboxed (and augmented with ``rng``), with its (N, 7) labels, ignore flag last."""
         rec = self.records[i]
         canvas, labels, _ = prepare(read_image(rec.path), rec.labels, self.size, rng, self.augment or Augmentation(),
-                                    self.canvas)
+                                    self.canvas, rec.targets[:, 6] > 0)
         return canvas, np.hstack([labels, rec.targets[:, 6:]])
 
 

@@ -63,6 +63,10 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--split", default="0.8:0.1:0.1", show_default=True, help="TRAIN:VAL:TEST fractions.")
 @click.option("--min-visible", type=float, default=0.6, show_default=True,
               help="Label a face only when at least this fraction of it is seen.")
+@click.option("--partly-seen", type=click.Choice(["drop", "ignore"]), default="drop", show_default=True,
+              help="A face seen, but less than --min-visible: drop: not labelled (a detection there counts as a "
+                   "false positive); ignore: labelled and flagged ignore (COCO iscrowd: neither a target nor a "
+                   "false positive, in training and evaluation), as 'synthgen import' labels real frames.")
 @click.option("--viewpoints", type=int, default=64, show_default=True,
               help="Rendered views per object (each its own viewpoint, lights, material and resting pose) in the "
                    "largest split; each split renders its own, the others in proportion to their images.")
@@ -100,7 +104,7 @@ def _size(text: str) -> tuple[int, int]:
               help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, realism, no_augment, appearance, image_format, split,
-               min_visible, viewpoints, distractors, procedural_objects, procedural_backgrounds, sprite_cache, cache_dir, mode,
+               min_visible, partly_seen, viewpoints, distractors, procedural_objects, procedural_backgrounds, sprite_cache, cache_dir, mode,
                plain_photo, overwrite, backend, ray_address, ray_chunk):
     """Render a labelled dataset of the mesh library on backgrounds: pasted sprites or whole scenes."""
     from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
@@ -111,7 +115,8 @@ def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height
         width=width, height=height, fx=fx, fy=fy, elevation=elevation, distance=distance, roll=roll,
         objects_per_image=parse_int_range(objects_per_image, "--objects-per-image", 1, 64),
         max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
-        image_format=image_format, split=parse_split(split), min_visible=min_visible, viewpoints=viewpoints,
+        image_format=image_format, split=parse_split(split), min_visible=min_visible, partly_seen=partly_seen,
+        viewpoints=viewpoints,
         sprite_cache=sprite_cache == "on", cache_dir=cache_dir, mode=mode, plain_photo=plain_photo,
         distractors=distractors, realism=realism, procedural_objects=procedural_objects,
         procedural_backgrounds=procedural_backgrounds)
@@ -120,8 +125,9 @@ def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height
     summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite,
                      backend=select_backend(backend, ray_address, ray_chunk))
     counts = summary["counts"]
+    ignored = f"; {counts['ignored']} more flagged ignore" if "ignored" in counts else ""
     click.echo(f"wrote {counts['images']} images with {sum(counts['per_class'].values())} labels to {out} "
-               f"({', '.join(f'{k}: {v}' for k, v in counts['per_class'].items()) or 'no labels'})")
+               f"({', '.join(f'{k}: {v}' for k, v in counts['per_class'].items()) or 'no labels'}{ignored})")
 
 
 @click.command("export")

@@ -239,8 +239,8 @@ def composite(background: np.ndarray, placed: list[tuple[Prepared, tuple[int, in
               min_visible: float, rng: np.random.Generator) -> tuple[np.ndarray, list[Label]]:
     """Paste ``placed`` objects far to near on a copy of ``background``; return the image and its labels.
 
-    ``blends[k]`` is the blend mode of ``placed[k]``. A face is labelled when its visibility is at least
-    ``min_visible`` and its centre lies inside the image.
+    ``blends[k]`` is the blend mode of ``placed[k]``. A face is labelled when it is seen, its visibility is
+    at least ``min_visible`` and its centre lies inside the image.
     """
     image = background.copy()
     height, width = image.shape[:2]
@@ -258,7 +258,7 @@ def composite(background: np.ndarray, placed: list[tuple[Prepared, tuple[int, in
             total = np.count_nonzero(mask)
             seen = 0 if window is None else np.count_nonzero(mask[window[1]] & (owner[window[0]] == k))
             visibility = self_visible * seen / total if total else 0.0
-            if visibility < min_visible:
+            if seen == 0 or visibility < min_visible:
                 continue
             rbox = transform_rbox(face.rbox, A_img_sprite)
             if -0.5 <= rbox[0] <= width - 0.5 and -0.5 <= rbox[1] <= height - 0.5:

@@ -21,6 +21,7 @@ MATERIAL_EFFECTS = ("gloss", "dents", "textures")
 IMAGE_FORMATS = ("jpg", "png")
 MODES = ("paste", "scene")
 PLAIN_PHOTO = ("backdrop", "texture")
+PARTLY_SEEN = ("drop", "ignore")
 SPLITS = ("train", "val", "test")
 
 
@@ -86,6 +87,7 @@ class RenderConfig:
     image_format: str = "jpg"
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)
     min_visible: float = 0.6
+    partly_seen: str = "drop"  # a face seen, but less than min_visible: "drop" it or label it flagged "ignore"
     viewpoints: int = 64
     sprite_cache: bool = True
     cache_dir: Path = field(default=Path(".cache/sprites"))
@@ -114,6 +116,7 @@ class RenderConfig:
             (self.appearance in ("random", "fixed"), f"--appearance {self.appearance!r} must be random or fixed"),
             (self.image_format in IMAGE_FORMATS, f"--image-format {self.image_format!r} must be jpg or png"),
             (0.0 < self.min_visible <= 1.0, f"--min-visible {self.min_visible} must lie in (0, 1]"),
+            (self.partly_seen in PARTLY_SEEN, f"--partly-seen {self.partly_seen!r} must be drop or ignore"),
             (self.viewpoints >= 1, f"--viewpoints must be at least 1 (got {self.viewpoints})"),
             (1 <= self.workers <= 256, f"--workers must lie in 1..256 (got {self.workers})"),
             (self.mode in MODES, f"--mode {self.mode!r} must be paste or scene"),
@@ -198,6 +201,16 @@ class RenderConfig:
         """Image ``index``'s file name in ``OUT/images/{split}/``."""
         return f"{index:06d}.{self.image_format}"
 
+    @property
+    def least_visible(self) -> float:
+        """The visibility a face needs to be written: ``min_visible``, or any where partly seen faces are
+        written flagged ignore (:meth:`ignored`)."""
+        return self.min_visible if self.partly_seen == "drop" else 0.0
+
+    def ignored(self, label) -> bool:
+        """Whether a written label is flagged ignore: seen, but less than ``min_visible``."""
+        return label.visibility < self.min_visible
+
     def fingerprint(self) -> dict:
         """Everything that decides the output's bytes (paths resolved), as JSON-ready values."""
         camera = self.camera_model
@@ -211,6 +224,7 @@ class RenderConfig:
             "objects_per_image": list(self.objects_per_image), "max_overlap": self.max_overlap,
             "blend": self.blend, "augment": self.augment, "appearance": self.appearance,
             "image_format": self.image_format, "split": list(self.split), "min_visible": self.min_visible,
+            **({"partly_seen": self.partly_seen} if self.partly_seen != "drop" else {}),
             "viewpoints": self.viewpoints, "mode": self.mode,
             **({"plain_photo": self.plain_photo} if self.mode == "scene" else {}),
             "distractors": ["procedural"] * self.procedural_distractors + [str(f.resolve())

@@ -368,11 +368,12 @@ class ImageMaker:
         placed = place(prepared, size, cfg.max_overlap, rng)
         blends = [BLEND_MODES[int(rng.integers(len(BLEND_MODES)))] if cfg.blend == "mix" else cfg.blend
                   for _ in placed]
-        image, labels = composite(background, placed, blends, cfg.min_visible, rng)
+        image, labels = composite(background, placed, blends, cfg.least_visible, rng)
         if cfg.camera_effects:
             image = photometric(image, rng, cfg.camera_effects)
         data = encode(image, cfg.image_format, "jpeg" in cfg.camera_effects, rng)
-        annotations = [a for a in (coco.annotation(label, *size) for label in labels) if a is not None]
+        annotations = [a for a in (coco.annotation(label, *size, ignore=cfg.ignored(label)) for label in labels)
+                       if a is not None]
         record = {"id": index + 1, "split": split, "file_name": cfg.file_name(index),
                   "width": camera.width, "height": camera.height,
                   "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy},

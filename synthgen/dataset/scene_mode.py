@@ -140,8 +140,8 @@ def scene_labels(scene: Scene, primitives: dict[str, Primitive], depth: np.ndarr
                  min_visible: float) -> list[Label]:
     """Labels of the labelled objects' faces seen in ``scene``'s render (``depth``, per-object ``masks``):
     projected exactly through its camera, visibility the share of the face's projected area seen as the
-    object itself (not hidden by itself, by other objects, or outside the image); faces seen less than
-    ``min_visible``, or centred outside the image, are left out."""
+    object itself (not hidden by itself, by other objects, or outside the image); faces not seen, seen less
+    than ``min_visible``, or centred outside the image, are left out."""
     camera, labels = scene.camera, []
     for k, obj in enumerate(scene.objects):
         if not obj.labelled:
@@ -159,7 +159,7 @@ def scene_labels(scene: Scene, primitives: dict[str, Primitive], depth: np.ndarr
             rbox = face.rbox.copy()
             rbox[:2] += shift
             inside = -0.5 <= rbox[0] <= camera.width - 0.5 and -0.5 <= rbox[1] <= camera.height - 0.5
-            if visibility >= min_visible and inside:
+            if seen and visibility >= min_visible and inside:
                 labels.append(Label(obj.name, face.name, face.shape, rbox, face.polygon_px + shift, visibility))
     return labels
 
@@ -384,7 +384,7 @@ class SceneImageMaker:
             ids[masks[k]] = k + 1
         image = _edge_smoothed(image, ids, backdrop.blur_px)
         primitives = {item.asset.name: item.primitive for item in items if item.primitive is not None}
-        return image, scene_labels(scene, primitives, render.depth, masks, self.config.min_visible), scene, rng
+        return image, scene_labels(scene, primitives, render.depth, masks, self.config.least_visible), scene, rng
 
     def make(self, index: int) -> tuple[bytes, dict]:
         """Image ``index``: its file bytes and its label record (COCO fields, ids to be given)."""
@@ -394,8 +394,8 @@ class SceneImageMaker:
             image = photometric(image, rng, cfg.camera_effects)
         data = encode(image, cfg.image_format, "jpeg" in cfg.camera_effects, rng)
         camera = scene.camera
-        annotations = [a for a in (coco.annotation(label, camera.width, camera.height) for label in labels)
-                       if a is not None]
+        annotations = [a for a in (coco.annotation(label, camera.width, camera.height, ignore=cfg.ignored(label))
+                                   for label in labels) if a is not None]
         record = {"id": index + 1, "split": cfg.split_of(index), "file_name": f"{index:06d}.{cfg.image_format}",
                   "width": camera.width, "height": camera.height,
                   "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy},

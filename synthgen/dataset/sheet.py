@@ -1,7 +1,8 @@
 """``synthgen show OUT``: a contact sheet of a dataset's images with their labels drawn on them.
 
 Ellipses are drawn in pink and rectangles in yellow (the rbox itself: for an ellipse the inscribed
-ellipse, for a rectangle its four sides), with a dot at the centre and the visibility in per cent.
+ellipse, for a rectangle its four sides), with a dot at the centre and the visibility in per cent; a
+label flagged ignore (``render --partly-seen ignore``) in grey.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from synthgen.dataset.coco import read_coco
+from synthgen.dataset.coco import is_ignored, read_coco
 from synthgen.dataset.config import SPLITS
 from synthgen.dataset.validate import dataset_folder
 from synthgen.errors import UserError, warn
@@ -20,6 +21,7 @@ from synthgen.pictures import SHAPE_COLOURS_BGR, PictureError, read_picture, wri
 from synthgen.geometry import affine_similarity, ellipse_to_polygon, rbox_to_polygon, transform_rbox
 
 TILE_WIDTH = 320
+IGNORED_BGR = (150, 150, 150)
 
 
 def _draw_tile(image: np.ndarray, annotations: list[dict], title: str) -> np.ndarray:
@@ -33,7 +35,7 @@ def _draw_tile(image: np.ndarray, annotations: list[dict], title: str) -> np.nda
     for a in annotations:
         rbox = transform_rbox(a["rbox"], A)
         outline = ellipse_to_polygon(rbox, 64) if a["shape"] == "ellipse" else rbox_to_polygon(rbox)
-        colour = SHAPE_COLOURS_BGR[a["shape"]]
+        colour = IGNORED_BGR if is_ignored(a) else SHAPE_COLOURS_BGR[a["shape"]]
         cv2.polylines(tile, [np.round(outline * 16).astype(np.int32)], True, colour, 1, cv2.LINE_AA, shift=4)
         centre = tuple(int(round(v)) for v in rbox[:2])
         cv2.circle(tile, centre, 2, colour, -1, cv2.LINE_AA)

@@ -62,6 +62,8 @@ def command_line(config: RenderConfig) -> str:
         args += ["--plain-photo", config.plain_photo]
     if config.procedural_objects:
         args += ["--procedural-objects", str(config.procedural_objects)]
+    if config.partly_seen != "drop":
+        args += ["--partly-seen", config.partly_seen]
     for flag, value in (("--width", config.width), ("--height", config.height), ("--fx", config.fx),
                         ("--fy", config.fy)):
         if value is not None:
@@ -100,7 +102,8 @@ def _prepare_out(config: RenderConfig, command: str, overwrite: bool, inputs: di
             raise UserError(f"--out {out}: its {RUN_FILE} is damaged, so the run cannot be resumed safely: "
                             "add --overwrite to start over")
         else:
-            changed = sorted(k for k in fingerprint if previous["fingerprint"].get(k) != fingerprint[k])
+            changed = sorted(k for k in fingerprint.keys() | previous["fingerprint"].keys()  # a key may be absent
+                             if previous["fingerprint"].get(k) != fingerprint.get(k))
             inputs_changed = "inputs" in previous and previous["inputs"] != inputs
             if changed and not (inputs_changed and set(changed) <= DECIDED_BY_INPUTS):
                 raise UserError(f"--out {out} was rendered by a different command (it differs in "
@@ -257,21 +260,24 @@ def _assemble(config: RenderConfig, inputs) -> dict:
     run = json.loads((out / RUN_FILE).read_text())
     info = {"description": "synthgen synthetic dataset", "version": __version__,
             "coordinates": "pixel centres: (0, 0) is the centre of the top-left pixel; rbox angle in degrees"}
-    per_class, per_object, per_split = Counter(), Counter(), {}
+    per_class, per_object, per_split, ignored = Counter(), Counter(), {}, 0
     for split, indices in config.split_ranges.items():
         records = [json.loads(record_path(out, i).read_text()) for i in indices]
         doc = coco.assemble(records, info)
         atomic.write_json(out / "annotations" / f"instances_{split}.json", doc, indent=None)
         per_split[split] = {"images": len(doc["images"]), "annotations": len(doc["annotations"])}
-        per_class.update(a["shape"] for a in doc["annotations"])
-        per_object.update(a["object"] for a in doc["annotations"])
+        kept = [a for a in doc["annotations"] if not coco.is_ignored(a)]
+        ignored += len(doc["annotations"]) - len(kept)
+        per_class.update(a["shape"] for a in kept)
+        per_object.update(a["object"] for a in kept)
     summary = {
         "command": run["command"],
         "seed": config.seed,
         "config": config.fingerprint(),
         "versions": _versions(),
         "counts": {"images": config.n, "splits": per_split, "per_class": dict(sorted(per_class.items())),
-                   "per_object": dict(sorted(per_object.items()))},
+                   "per_object": dict(sorted(per_object.items())),
+                   **({"ignored": ignored} if config.partly_seen == "ignore" else {})},
         "backgrounds": inputs.split_background_names(),
         "distractors": {split: [d.asset.name for d in distractors]
                         for split, distractors in split_distractors(config, inputs.folder_distractors).items()},
