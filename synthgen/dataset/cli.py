@@ -104,8 +104,8 @@ def _size(text: str) -> tuple[int, int]:
               help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
 def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
                roll, objects_per_image, max_overlap, blend, realism, no_augment, appearance, image_format, split,
-               min_visible, partly_seen, viewpoints, distractors, procedural_objects, procedural_backgrounds, sprite_cache, cache_dir, mode,
-               plain_photo, overwrite, backend, ray_address, ray_chunk):
+               min_visible, partly_seen, viewpoints, distractors, procedural_objects, procedural_backgrounds,
+               sprite_cache, cache_dir, mode, plain_photo, overwrite, backend, ray_address, ray_chunk):
     """Render a labelled dataset of the mesh library on backgrounds: pasted sprites or whole scenes."""
     from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
     from synthgen.dataset.writer import render
