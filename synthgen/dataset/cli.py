@@ -66,7 +66,9 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--partly-seen", type=click.Choice(["drop", "ignore"]), default="drop", show_default=True,
               help="A face seen, but less than --min-visible: drop: not labelled (a detection there counts as a "
                    "false positive); ignore: labelled and flagged ignore (COCO iscrowd: neither a target nor a "
-                   "false positive, in training and evaluation), as 'synthgen import' labels real frames.")
+                   "false positive, in training and evaluation), as 'synthgen import' labels real frames. "
+                   "Measured once on make train's data, ignore lost 0.01 mAP@0.5 on held-out sets counted "
+                   "either way (bench/ABLATION.md).")
 @click.option("--viewpoints", type=int, default=64, show_default=True,
               help="Rendered views per object (each its own viewpoint, lights, material and resting pose) in the "
                    "largest split; each split renders its own, the others in proportion to their images.")
