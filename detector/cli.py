@@ -93,19 +93,31 @@ from synthgen.options import SEED
                    "processes beat one in 40 minutes: held-out mAP@0.5 0.387 against 0.362 with 18 % more steps "
                    "(bench/ABLATION.md).")
 @click.option("--no-augment", is_flag=True, help="Train on the letterboxed images as they are.")
+@click.option("--fresh-images", default="auto", show_default=True, metavar="auto|N",
+              help="Top up the train split of a dataset 'synthgen render' made (one --data) to N images before "
+                   "training: more of its own command's train images (its objects' train renders on its train "
+                   "backgrounds, new layouts and camera effects; val and test untouched), rendered into OUT/fresh "
+                   "within the budget. auto: 285 per budget minute (11,400 in 40 minutes) for a paste-mode dataset "
+                   "(none for --epochs, scene mode or several --data); 0: off. On the user path's 3,000 images auto "
+                   "(9,000 more, 1.5 minutes) led on all six held-out sets: mAP@0.5 0.663-0.761 against 0.599-0.729 "
+                   "(bench/MODES.md).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (fresh if none).")
 def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule, optimizer, average, angle_loss,
           positive_iou, box_loss, neighbour_cells, iou_objectness, anchor_fit, head_residual, width, rect, mosaic,
-          mixed_precision, seed, workers, processes, no_augment, resume):
+          mixed_precision, seed, workers, processes, no_augment, fresh_images, resume):
     """Train the rotated ellipse/rectangle detector on DATA's train split (on a multi-core CPU, or under torchrun:
     in several processes)."""
     from detector import ddp
     from detector.detect import resolve_device
-    from detector.train import parse_duration, train as train_fn
+    from detector.fresh import top_up
+    from detector.train import DEFAULT_BUDGET_S, check_run_folder, parse_duration, train as train_fn
 
     processes = ddp.processes_for(resolve_device(device), batch, processes)
-    summary = ddp.launch(processes, train_fn, data=list(data), preset=preset, out=out, epochs=epochs,
-                         budget=None if budget is None else parse_duration(budget), batch=batch, img=img,
+    budget = None if budget is None else parse_duration(budget)
+    check_run_folder(out, resume)
+    data, setup_s = top_up(list(data), out, fresh_images, None if epochs else budget or DEFAULT_BUDGET_S)
+    summary = ddp.launch(processes, train_fn, data=data, preset=preset, out=out, epochs=epochs,
+                         budget=budget, setup_s=setup_s, batch=batch, img=img,
                          device=device, resume=resume, seed=seed, lr=lr, angle_loss=angle_loss, workers=workers,
                          augment=not no_augment, positive_iou=positive_iou, optimizer=optimizer, average=average,
                          neighbour_cells=neighbour_cells, iou_objectness=iou_objectness, anchor_fit=anchor_fit,

@@ -188,6 +188,14 @@ def flag_words(flags: dict) -> str:
     return " ".join(words)
 
 
+def check_run_folder(out: Path, resume: bool) -> Path:
+    """``OUT/last.pt``; a UserError when ``OUT`` already holds a run that is not to be resumed."""
+    last = Path(out) / "last.pt"
+    if last.exists() and not resume:
+        raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
+    return last
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     """``torch.save`` atomically (a killed run never leaves a truncated checkpoint)."""
     with atomic_path(path) as tmp:
@@ -229,7 +237,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
           positive_iou: float | None = 0.35, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, anchor_fit: bool = True, rect: bool = True,
           head_residual: str | None = None, lr_schedule: str = "step", box_loss: str = "probiou",
-          mosaic: float = 0.0, width: float | None = None, mixed_precision: bool = True) -> dict:
+          mosaic: float = 0.0, width: float | None = None, mixed_precision: bool = True, setup_s: float = 0.0) -> dict:
     """Train a detector on ``data``'s train split; returns the summary of the last epoch.
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
@@ -250,6 +258,8 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     ``width``: the backbone's channel multiplier instead of the preset's (:mod:`detector.darknet53`).
     ``mixed_precision``: run the network in the device's fast half precision where it has one
     (:func:`detector.detect.half_precision`); the weights, the loss and the optimiser stay fp32.
+    ``setup_s``: seconds the run spent before this call (rendering its fresh images, :mod:`detector.fresh`),
+    counted against the budget.
     """
     started = time.perf_counter()
     out = output_folder(out)
@@ -300,9 +310,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
                    "average": average, "neighbour_cells": neighbour_cells, "iou_objectness": iou_objectness,
                    "anchor_fit": anchor_fit, "rect": rect, "head_residual": head_residual, "lr_schedule": lr_schedule,
                    "box_loss": box_loss, "mosaic": mosaic, "width": width}
-    last = out / "last.pt"
-    if last.exists() and not resume:
-        raise UserError(f"{out} already holds a training run; pass --resume to continue it or choose another --out")
+    last = check_run_folder(out, resume)
 
     if resume and last.exists():
         ckpt = load_checkpoint(last, "cpu")
@@ -340,7 +348,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
         workers = min(8, os.cpu_count() or 1) if on_gpu else 0
     half = half_precision(dev) if mixed_precision else None
     scaler = torch.amp.GradScaler("cuda", enabled=half == torch.float16)  # bf16 keeps fp32's range: no scaling
-    history, epoch, best, spent_s = [], 0, -math.inf, 0.0
+    history, epoch, best, spent_s = [], 0, -math.inf, setup_s
     schedule = {"budget_s": None if epochs else budget or DEFAULT_BUDGET_S, "total": None}
     if ckpt is not None:
         model.load_state_dict(ckpt.get("trained", ckpt["model"]))
@@ -352,7 +360,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             if budget is not None and budget != kept["budget_s"]:
                 print(f"warning: {last} keeps its budget of {kept['budget_s']:g} s (--budget {budget:g} s ignored); "
                       "pass --epochs to train on for a number of epochs instead", file=sys.stderr)
-            schedule, spent_s = kept, kept["spent_s"]
+            schedule, spent_s = kept, kept["spent_s"] + setup_s
         elif not epochs:
             epochs = ckpt["args"]["epochs"]  # an epochs run resumed without --epochs keeps its epochs
             schedule = {"budget_s": None, "total": None}

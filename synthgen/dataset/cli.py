@@ -72,6 +72,10 @@ def _size(text: str) -> tuple[int, int]:
 @click.option("--viewpoints", type=int, default=64, show_default=True,
               help="Rendered views per object (each its own viewpoint, lights, material and resting pose) in the "
                    "largest split; each split renders its own, the others in proportion to their images.")
+@click.option("--more-train", type=int, default=0, show_default=True,
+              help="Write only N more train images, numbered after the -n images of the same command: drawn from "
+                   "that dataset's train renders and backgrounds, so its val and test stay apart. Pass another "
+                   "--out; 'synthgen train' renders them itself (--fresh-images).")
 @click.option("--distractors", default="procedural", show_default=True,
               help="Unlabelled clutter pasted with the objects (occluding them), 1-3 per image in 60 % of the "
                    "images: procedural (bottles, fruit, tools, cables, paper, mugs; each split its own), none, a "
@@ -104,32 +108,37 @@ def _size(text: str) -> tuple[int, int]:
               help="Ray cluster to join: auto | ray://HOST:PORT (default: start a local Ray instance on all cores).")
 @click.option("--ray-chunk", type=int, default=DEFAULT_CHUNK, show_default=True,
               help="Most images per Ray task (fewer on small runs, so every CPU gets work).")
-def render_cmd(meshes, backgrounds, out, n, seed, workers, camera, width, height, fx, fy, elevation, distance,
-               roll, objects_per_image, max_overlap, blend, realism, no_augment, appearance, image_format, split,
-               min_visible, partly_seen, viewpoints, distractors, procedural_objects, procedural_backgrounds,
-               sprite_cache, cache_dir, mode, plain_photo, overwrite, backend, ray_address, ray_chunk):
+def render_cmd(overwrite, backend, ray_address, ray_chunk, **options):
     """Render a labelled dataset of the mesh library on backgrounds: pasted sprites or whole scenes."""
-    from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
+    from synthgen.dataset.ray_backend import select_backend
     from synthgen.dataset.writer import render
 
-    config = RenderConfig(
-        meshes=meshes, backgrounds=backgrounds, out=out, n=n, seed=seed, workers=workers, camera=camera,
-        width=width, height=height, fx=fx, fy=fy, elevation=elevation, distance=distance, roll=roll,
-        objects_per_image=parse_int_range(objects_per_image, "--objects-per-image", 1, 64),
-        max_overlap=max_overlap, blend=blend, augment=not no_augment, appearance=appearance,
-        image_format=image_format, split=parse_split(split), min_visible=min_visible, partly_seen=partly_seen,
-        viewpoints=viewpoints,
-        sprite_cache=sprite_cache == "on", cache_dir=cache_dir, mode=mode, plain_photo=plain_photo,
-        distractors=distractors, realism=realism, procedural_objects=procedural_objects,
-        procedural_backgrounds=procedural_backgrounds)
-    from synthgen.dataset.ray_backend import select_backend
-
+    config = render_config(options)
     summary = render(config, command=shlex.join(["synthgen", *sys.argv[1:]]), overwrite=overwrite,
                      backend=select_backend(backend, ray_address, ray_chunk))
     counts = summary["counts"]
     ignored = f"; {counts['ignored']} more flagged ignore" if "ignored" in counts else ""
-    click.echo(f"wrote {counts['images']} images with {sum(counts['per_class'].values())} labels to {out} "
+    click.echo(f"wrote {counts['images']} images with {sum(counts['per_class'].values())} labels to {config.out} "
                f"({', '.join(f'{k}: {v}' for k, v in counts['per_class'].items()) or 'no labels'}{ignored})")
+
+
+def render_config(options: dict):
+    """The :class:`~synthgen.dataset.config.RenderConfig` of ``synthgen render``'s parsed options (click's
+    names), for the command itself and for :mod:`detector.fresh`, which re-reads a dataset's command."""
+    from synthgen.dataset.config import RenderConfig, parse_int_range, parse_split
+
+    o = options
+    return RenderConfig(
+        meshes=o["meshes"], backgrounds=o["backgrounds"], out=o["out"], n=o["n"], seed=o["seed"], workers=o["workers"],
+        camera=o["camera"], width=o["width"], height=o["height"], fx=o["fx"], fy=o["fy"], elevation=o["elevation"],
+        distance=o["distance"], roll=o["roll"],
+        objects_per_image=parse_int_range(o["objects_per_image"], "--objects-per-image", 1, 64),
+        max_overlap=o["max_overlap"], blend=o["blend"], augment=not o["no_augment"], appearance=o["appearance"],
+        image_format=o["image_format"], split=parse_split(o["split"]), min_visible=o["min_visible"],
+        partly_seen=o["partly_seen"], viewpoints=o["viewpoints"], more_train=o["more_train"],
+        sprite_cache=o["sprite_cache"] == "on", cache_dir=o["cache_dir"], mode=o["mode"], plain_photo=o["plain_photo"],
+        distractors=o["distractors"], realism=o["realism"], procedural_objects=o["procedural_objects"],
+        procedural_backgrounds=o["procedural_backgrounds"])
 
 
 @click.command("export")

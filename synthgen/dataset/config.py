@@ -89,6 +89,7 @@ class RenderConfig:
     min_visible: float = 0.6
     partly_seen: str = "drop"  # a face seen, but less than min_visible: "drop" it or label it flagged "ignore"
     viewpoints: int = 64
+    more_train: int = 0  # only images n .. n + more_train - 1: more of the train split's (detector.fresh)
     sprite_cache: bool = True
     cache_dir: Path = field(default=Path(".cache/sprites"))
     workers: int = 1
@@ -118,6 +119,7 @@ class RenderConfig:
             (0.0 < self.min_visible <= 1.0, f"--min-visible {self.min_visible} must lie in (0, 1]"),
             (self.partly_seen in PARTLY_SEEN, f"--partly-seen {self.partly_seen!r} must be drop or ignore"),
             (self.viewpoints >= 1, f"--viewpoints must be at least 1 (got {self.viewpoints})"),
+            (self.more_train >= 0, f"--more-train must be 0 or more (got {self.more_train})"),
             (1 <= self.workers <= 256, f"--workers must lie in 1..256 (got {self.workers})"),
             (self.mode in MODES, f"--mode {self.mode!r} must be paste or scene"),
             (self.plain_photo in PLAIN_PHOTO, f"--plain-photo {self.plain_photo!r} must be backdrop or texture"),
@@ -194,7 +196,24 @@ class RenderConfig:
         starts = [0, counts[0], counts[0] + counts[1]]
         return {name: range(s, s + c) for name, s, c in zip(SPLITS, starts, counts)}
 
+    @property
+    def written_ranges(self) -> dict[str, range]:
+        """Image indices of each split that this configuration writes: :attr:`split_ranges`, or with
+        ``more_train`` only the images numbered after them, all train. Those draw from the train split's
+        banks and backgrounds as its own images do (the banks depend on ``n``'s split, not on the extra
+        images), so a folder of them is more of the same training data, and val and test stay apart."""
+        if not self.more_train:
+            return self.split_ranges
+        return {"train": range(self.n, self.n + self.more_train), "val": range(0), "test": range(0)}
+
+    @property
+    def written_count(self) -> int:
+        """How many images this configuration writes."""
+        return sum(len(r) for r in self.written_ranges.values())
+
     def split_of(self, index: int) -> str:
+        if index >= self.n:
+            return "train"  # one of the more_train images
         return next(name for name, r in self.split_ranges.items() if index in r)
 
     def file_name(self, index: int) -> str:
@@ -226,6 +245,7 @@ class RenderConfig:
             "image_format": self.image_format, "split": list(self.split), "min_visible": self.min_visible,
             **({"partly_seen": self.partly_seen} if self.partly_seen != "drop" else {}),
             "viewpoints": self.viewpoints, "mode": self.mode,
+            **({"more_train": self.more_train} if self.more_train else {}),
             **({"plain_photo": self.plain_photo} if self.mode == "scene" else {}),
             "distractors": ["procedural"] * self.procedural_distractors + [str(f.resolve())
                                                                           for f in self.distractor_folders],

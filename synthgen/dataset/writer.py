@@ -55,6 +55,7 @@ def command_line(config: RenderConfig) -> str:
             "--appearance", config.appearance, "--image-format", config.image_format,
             "--split", ":".join(f"{f:g}" for f in fp["split"]), "--min-visible", str(config.min_visible),
             "--viewpoints", str(config.viewpoints),
+            *(["--more-train", str(config.more_train)] if config.more_train else []),
             "--sprite-cache", "on" if config.sprite_cache else "off", "--mode", config.mode,
             "--distractors", config.distractors, "--realism", config.realism,
             "--procedural-backgrounds", str(config.procedural_backgrounds)]
@@ -200,7 +201,7 @@ def _write_chunk(indices: list[int]) -> int:
 def _pending(config: RenderConfig) -> list[int]:
     """Indices without a record, or whose image has gone since (a re-run renders it again)."""
     images = config.out / "images"
-    return [i for i in range(config.n) if not record_path(config.out, i).is_file()
+    return [i for r in config.written_ranges.values() for i in r if not record_path(config.out, i).is_file()
             or not (images / config.split_of(i) / config.file_name(i)).is_file()]
 
 
@@ -220,10 +221,11 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
     out = _prepare_out(config, command, overwrite, inputs.digests())
     _remove_stale_temporaries(out)
     todo = _pending(config)
+    total = config.written_count
     try:
         if todo:
-            bar = progress(total=config.n, desc="render", unit="img")
-            bar.update(config.n - len(todo))
+            bar = progress(total=total, desc="render", unit="img")
+            bar.update(total - len(todo))
             with bar:
                 if backend is not None:
                     backend(config, todo, bar)
@@ -239,8 +241,8 @@ def render(config: RenderConfig, command: str | None = None, overwrite: bool = F
                             bar.update(done.result())
         return _assemble(config, inputs)
     except BrokenProcessPool:
-        written = config.n - len(_pending(config))
-        raise UserError(f"a render worker died with {written} of {config.n} images written to {out} (killed "
+        written = total - len(_pending(config))
+        raise UserError(f"a render worker died with {written} of {total} images written to {out} (killed "
                         "from outside, most often by the system for lack of memory: a worker holds up to "
                         f"{WORKER_BUDGET_BYTES / 2**30:.1f} GB); re-run the same command to resume, with fewer "
                         "--workers if memory is short") from None
@@ -261,7 +263,7 @@ def _assemble(config: RenderConfig, inputs) -> dict:
     info = {"description": "synthgen synthetic dataset", "version": __version__,
             "coordinates": "pixel centres: (0, 0) is the centre of the top-left pixel; rbox angle in degrees"}
     per_class, per_object, per_split, ignored = Counter(), Counter(), {}, 0
-    for split, indices in config.split_ranges.items():
+    for split, indices in config.written_ranges.items():
         records = [json.loads(record_path(out, i).read_text()) for i in indices]
         doc = coco.assemble(records, info)
         atomic.write_json(out / "annotations" / f"instances_{split}.json", doc, indent=None)
@@ -275,11 +277,13 @@ def _assemble(config: RenderConfig, inputs) -> dict:
         "seed": config.seed,
         "config": config.fingerprint(),
         "versions": _versions(),
-        "counts": {"images": config.n, "splits": per_split, "per_class": dict(sorted(per_class.items())),
+        "counts": {"images": config.written_count, "splits": per_split, "per_class": dict(sorted(per_class.items())),
                    "per_object": dict(sorted(per_object.items())),
                    **({"ignored": ignored} if config.partly_seen == "ignore" else {})},
-        "backgrounds": inputs.split_background_names(),
+        "backgrounds": {split: names if config.written_ranges[split] or not config.more_train else []
+                        for split, names in inputs.split_background_names().items()},
         "distractors": {split: [d.asset.name for d in distractors]
+                        if config.written_ranges[split] or not config.more_train else []
                         for split, distractors in split_distractors(config, inputs.folder_distractors).items()},
         **({"procedural_objects": {split: [o.record() for o in objects] for split, objects in inputs.procedural.items()}}
            if config.procedural_objects else {}),
