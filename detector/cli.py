@@ -110,11 +110,14 @@ def train(data, preset, out, budget, epochs, batch, img, device, lr, lr_schedule
     from detector import ddp
     from detector.detect import resolve_device
     from detector.fresh import top_up
-    from detector.train import DEFAULT_BUDGET_S, check_run_folder, parse_duration, train as train_fn
+    from detector.train import DEFAULT_BUDGET_S, check_flags, check_run_folder, parse_duration, train as train_fn
 
     processes = ddp.processes_for(resolve_device(device), batch, processes)
     budget = None if budget is None else parse_duration(budget)
-    check_run_folder(out, resume)
+    check_flags(preset=preset, img=img, epochs=epochs, budget=budget, batch=batch, lr=lr, optimizer=optimizer,
+                angle_loss=angle_loss, positive_iou=positive_iou, head_residual=head_residual, box_loss=box_loss,
+                lr_schedule=lr_schedule, mosaic=mosaic, width=width, workers=workers)
+    check_run_folder(out, resume)  # so that bad input renders no fresh images
     data, setup_s = top_up(list(data), out, fresh_images, None if epochs else budget or DEFAULT_BUDGET_S)
     summary = ddp.launch(processes, train_fn, data=data, preset=preset, out=out, epochs=epochs,
                          budget=budget, setup_s=setup_s, batch=batch, img=img,

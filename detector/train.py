@@ -188,6 +188,39 @@ def flag_words(flags: dict) -> str:
     return " ".join(words)
 
 
+def check_flags(preset: str, img: int | None, epochs: int | None, budget: float | None, batch: int, lr: float,
+                optimizer: str, angle_loss: str, positive_iou: float | None, head_residual: str | None, box_loss: str,
+                lr_schedule: str, mosaic: float, width: float | None, workers: int | None) -> None:
+    """A UserError for the first flag of :func:`train` out of its range, before anything is written (the CLI
+    checks them before it renders a run's fresh images)."""
+    preset_config(preset, img)  # --img a multiple of 32
+    if optimizer not in OPTIMIZERS:
+        raise UserError(f"--optimizer {optimizer!r}: choose one of {', '.join(OPTIMIZERS)}")
+    if angle_loss not in ANGLE_LOSSES:
+        raise UserError(f"--angle-loss {angle_loss!r}: choose one of {', '.join(ANGLE_LOSSES)}")
+    if (epochs is not None and epochs < 1) or batch < 1 or (budget is not None and budget <= 0):
+        raise UserError(f"--epochs {epochs}, --budget {budget} s and --batch {batch} must be positive")
+    if not lr > 0:
+        raise UserError(f"--lr {lr:g} must be a positive learning rate, e.g. 1e-3")
+    if positive_iou is not None and not positive_iou > 0:
+        raise UserError(f"--positive-iou {positive_iou:g} must be positive: an IoU in (0, 1], or above 1 for the "
+                        "paper's single best anchor only")
+    if head_residual not in (None, *HEAD_RESIDUALS):
+        raise UserError(f"--head-residual {head_residual!r}: choose one of {', '.join(HEAD_RESIDUALS)}")
+    if box_loss not in BOX_LOSSES:
+        raise UserError(f"--box-loss {box_loss!r}: choose one of {', '.join(BOX_LOSSES)}")
+    if angle_loss == "paper" and box_loss == "probiou":
+        raise UserError("--angle-loss paper is a term of --box-loss terms, and ProbIoU has none: add --box-loss terms")
+    if lr_schedule not in SCHEDULES:
+        raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
+    if not 0 <= mosaic <= 1:
+        raise UserError(f"--mosaic {mosaic:g} must be a chance between 0 and 1, e.g. 0.5")
+    if width is not None and not 0 < width <= 2:
+        raise UserError(f"--width {width:g} must be a channel multiplier in (0, 2], e.g. 0.25")
+    if workers is not None and workers < 0:
+        raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
+
+
 def check_run_folder(out: Path, resume: bool) -> Path:
     """``OUT/last.pt``; a UserError when ``OUT`` already holds a run that is not to be resumed."""
     last = Path(out) / "last.pt"
@@ -263,31 +296,9 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     """
     started = time.perf_counter()
     out = output_folder(out)
-    if optimizer not in OPTIMIZERS:
-        raise UserError(f"--optimizer {optimizer!r}: choose one of {', '.join(OPTIMIZERS)}")
-    if angle_loss not in ANGLE_LOSSES:
-        raise UserError(f"--angle-loss {angle_loss!r}: choose one of {', '.join(ANGLE_LOSSES)}")
-    if (epochs is not None and epochs < 1) or batch < 1 or (budget is not None and budget <= 0):
-        raise UserError(f"--epochs {epochs}, --budget {budget} s and --batch {batch} must be positive")
-    if not lr > 0:
-        raise UserError(f"--lr {lr:g} must be a positive learning rate, e.g. 1e-3")
-    if positive_iou is not None and not positive_iou > 0:
-        raise UserError(f"--positive-iou {positive_iou:g} must be positive: an IoU in (0, 1], or above 1 for the "
-                        "paper's single best anchor only")
-    if head_residual not in (None, *HEAD_RESIDUALS):
-        raise UserError(f"--head-residual {head_residual!r}: choose one of {', '.join(HEAD_RESIDUALS)}")
-    if box_loss not in BOX_LOSSES:
-        raise UserError(f"--box-loss {box_loss!r}: choose one of {', '.join(BOX_LOSSES)}")
-    if angle_loss == "paper" and box_loss == "probiou":
-        raise UserError("--angle-loss paper is a term of --box-loss terms, and ProbIoU has none: add --box-loss terms")
-    if lr_schedule not in SCHEDULES:
-        raise UserError(f"--lr-schedule {lr_schedule!r}: choose one of {', '.join(SCHEDULES)}")
-    if not 0 <= mosaic <= 1:
-        raise UserError(f"--mosaic {mosaic:g} must be a chance between 0 and 1, e.g. 0.5")
-    if width is not None and not 0 < width <= 2:
-        raise UserError(f"--width {width:g} must be a channel multiplier in (0, 2], e.g. 0.25")
-    if workers is not None and workers < 0:
-        raise UserError(f"--workers {workers} must be 0 (load in this process) or more")
+    check_flags(preset=preset, img=img, epochs=epochs, budget=budget, batch=batch, lr=lr, optimizer=optimizer,
+                angle_loss=angle_loss, positive_iou=positive_iou, head_residual=head_residual, box_loss=box_loss,
+                lr_schedule=lr_schedule, mosaic=mosaic, width=width, workers=workers)
     sources = parse_data(data)
     records, sizes, val_records = [], [], []
     for source in sources:

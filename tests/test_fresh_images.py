@@ -102,6 +102,12 @@ def test_train_tops_up_a_rendered_dataset_and_counts_the_render_against_its_budg
     assert load_checkpoint(tmp_path / "timed" / "last.pt")["schedule"]["spent_s"] > 1000.0
 
 
+def test_a_bad_flag_is_refused_before_any_fresh_image_is_rendered(dataset, tmp_path):
+    result = _cli("train", "--data", dataset.out, "--out", tmp_path / "run", "--img", 100, "--fresh-images", 12)
+    assert result.exit_code == 2 and "multiple of 32" in result.output, result.output
+    assert not (tmp_path / "run").exists()
+
+
 def test_fresh_images_of_a_dataset_synthgen_did_not_render_are_refused_in_one_line(tmp_path):
     toy = make_toy_dataset(tmp_path / "toy", {"train": 2})
     result = _cli("train", "--data", toy, "--out", tmp_path / "run", "--epochs", 1, "--fresh-images", 50)

@@ -14,6 +14,9 @@ Splits are disjoint in everything pasted: each split has its own backgrounds
 (:func:`~synthgen.meshes.distractors.procedural_distractors` seeded by the split); meshes from a
 ``--distractors`` folder are shared, like library objects, with renders of their own per split. Each
 image record names its background file and distractor sprites, each annotation its sprite's cache key.
+``--more-train N`` writes only images ``n`` to ``n + N - 1`` of the same command, all of the train split
+(:attr:`~synthgen.dataset.config.RenderConfig.written_ranges`): what ``synthgen train`` tops a small dataset
+up with (:mod:`detector.fresh`).
 
 Image ``i`` draws everything else from ``np.random.default_rng([seed, i])``: background view, the
 number of objects, which objects and bank entries, the distance each is placed at (scale = rendered
