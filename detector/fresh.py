@@ -107,6 +107,20 @@ def _images_to_add(data: list, target: int, explicit: bool):
     return dataset, config.replace(more_train=target - have)
 
 
+def _check_resumable(folder: Path, more: int, target: int) -> None:
+    """A UserError when ``folder`` already holds fresh images of another count (a run resumed with another
+    ``--fresh-images``), in train's words rather than render's."""
+    from synthgen.dataset.writer import RUN_FILE
+
+    try:
+        kept = json.loads((folder / RUN_FILE).read_text())["fingerprint"].get("more_train", 0)
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # nothing started there (render's own checks judge anything else)
+    if kept != more:
+        raise UserError(f"{folder} holds {kept} fresh images, not the {more} that --fresh-images asks for now: "
+                        f"resume with --fresh-images {target - more + kept}, or delete {folder}")
+
+
 def top_up(data: list, out: Path, fresh: str, budget_s: float | None) -> tuple[list[str], float]:
     """``data`` (the ``--data`` values) with ``OUT/fresh`` added when ``--fresh-images`` asks for more train
     images than the one dataset holds (module docstring), and the seconds spent rendering them."""
@@ -126,6 +140,7 @@ def top_up(data: list, out: Path, fresh: str, budget_s: float | None) -> tuple[l
         return list(data), 0.0
     dataset, config = found
     folder = Path(out) / FOLDER
+    _check_resumable(folder, config.more_train, target)
     print(f"fresh images: {config.more_train} more train images of {dataset} in {folder}, {target} in all",
           flush=True)
     render(config.replace(out=folder, workers=len(os.sched_getaffinity(0))))  # a pinned run renders on its core

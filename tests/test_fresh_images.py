@@ -67,6 +67,9 @@ def test_more_train_images_are_new_images_of_the_train_split_alone(dataset, tmp_
     old = {p.read_bytes() for p in (dataset.out / "images").rglob("*.jpg")}
     assert not old & {p.read_bytes() for p in (fresh / "images" / "train").iterdir()}, "new images, not copies"
 
+    assert top_up([dataset.out], tmp_path / "run", "14", None)[0] == data  # resumed with its own count: done
+    with pytest.raises(UserError, match="resume with --fresh-images 14"):
+        top_up([dataset.out], tmp_path / "run", "16", None)  # a resumed run asking for another count
     again, _ = top_up([dataset.out], tmp_path / "again", "14", None)  # a seed's images are the same bytes
     assert [p.read_bytes() for p in sorted((tmp_path / "again" / "fresh" / "images").rglob("*.jpg"))] == \
            [p.read_bytes() for p in sorted((fresh / "images").rglob("*.jpg"))]
