@@ -123,10 +123,17 @@ def _check_resumable(folder: Path, more: int, target: int) -> None:
 
 def top_up(data: list, out: Path, fresh: str, budget_s: float | None) -> tuple[list[str], float]:
     """``data`` (the ``--data`` values) with ``OUT/fresh`` added when ``--fresh-images`` asks for more train
-    images than the one dataset holds (module docstring), and the seconds spent rendering them."""
+    images than the one dataset holds (module docstring), and the seconds spent rendering them. A run in
+    ``OUT`` that began without fresh images (``last.pt`` names no ``OUT/fresh``) is resumed on its own data."""
+    from detector.detect import load_checkpoint
     from synthgen.dataset.writer import render
 
     started = time.perf_counter()
+    folder = Path(out) / FOLDER
+    last = Path(out) / "last.pt"
+    if last.is_file() and not any(Path(spec.rpartition(":")[0]) == folder
+                                  for spec in load_checkpoint(last, "cpu")["args"]["data"]):
+        return list(data), 0.0
     target = wanted_images(fresh, budget_s)
     explicit = str(fresh).strip().lower() != "auto"
     try:
@@ -139,7 +146,6 @@ def top_up(data: list, out: Path, fresh: str, budget_s: float | None) -> tuple[l
     if found is None:
         return list(data), 0.0
     dataset, config = found
-    folder = Path(out) / FOLDER
     _check_resumable(folder, config.more_train, target)
     print(f"fresh images: {config.more_train} more train images of {dataset} in {folder}, {target} in all",
           flush=True)

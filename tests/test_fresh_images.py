@@ -98,6 +98,10 @@ def test_train_tops_up_a_rendered_dataset_and_counts_the_render_against_its_budg
                   "--width", 0.25)
     assert result.exit_code == 0, result.output  # auto: an epochs run reads the dataset as it is
     assert not (plain / "fresh").exists() and load_checkpoint(plain / "last.pt")["history"][-1]["iterations"] == 3
+    result = _cli("train", "--data", dataset.out, "--out", plain, "--img", 64, "--epochs", 2, "--batch", 2,
+                  "--width", 0.25, "--fresh-images", 12, "--resume")
+    assert result.exit_code == 0, result.output  # a run begun without fresh images resumes on its own data
+    assert not (plain / "fresh").exists() and load_checkpoint(plain / "last.pt")["history"][-1]["iterations"] == 6
 
     from detector.train import train
 
