@@ -22,15 +22,13 @@ the same objects on 16 procedural table tops of their own seed, which no trainin
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 from bench import SHARED
 from bench.realdev import REAL_DEV, real_dev_tops
-from bench.training import ROOT, steps_trained, train_then_score
+from bench.training import ROOT, eval_scores, figure, steps_trained, synthgen, train_then_score
 
 OUT = ROOT / "runs" / "bench" / "modes"
 MODES = ("paste", "scene")  # the held-out sets: one of each mode
@@ -44,32 +42,21 @@ HELDOUT_BACKGROUNDS = 16
 USER_CAMERA = ["--camera", "custom", "--width", "640", "--height", "480", "--fx", "1067"]
 
 
-def _synthgen(*args: str, refused_ok: bool = False) -> bool:
-    """Run one ``synthgen`` command (quiet); False where it refused its input (exit 2) and ``refused_ok``."""
-    done = subprocess.run([sys.executable, "-m", "synthgen", *args], cwd=ROOT,
-                          env={**os.environ, "SYNTHGEN_QUIET": "1"})
-    if done.returncode == 2 and refused_ok:
-        return False
-    if done.returncode != 0:
-        sys.exit(f"error: `synthgen {' '.join(args)}` failed (exit {done.returncode}); fix it and re-run to resume")
-    return True
-
-
 def _inputs(out: Path) -> tuple[Path, Path, list[str], str]:
     """The library, the training backgrounds, the camera flags and a description of them, built in ``out`` once."""
     meshes, backgrounds = out / "meshes", out / "backgrounds"
     scans, photos = SHARED / "ycb-textured", SHARED / "backgrounds-real"
     if not (scans.is_dir() and photos.is_dir()):
-        _synthgen("meshes", "demo", "--library", str(meshes), "--if-empty")
-        _synthgen("backgrounds", "demo", "--out", str(backgrounds), "--if-empty")
+        synthgen("meshes", "demo", "--library", str(meshes), "--if-empty")
+        synthgen("backgrounds", "demo", "--out", str(backgrounds), "--if-empty")
         return meshes, backgrounds, [], "the demo library on demo backgrounds, the default camera"
     for scan in sorted(scans.glob("*/textured.obj")):  # as the README's loop: a scan that is no primitive is refused
         if not (meshes / scan.parent.name).is_dir():
-            _synthgen("meshes", "add", str(scan), "--name", scan.parent.name, "--library", str(meshes),
+            synthgen("meshes", "add", str(scan), "--name", scan.parent.name, "--library", str(meshes),
                       refused_ok=True)
     added = sorted(p.name for p in meshes.iterdir() if p.is_dir())
     if not any(backgrounds.glob("*.jpg")):
-        _synthgen("backgrounds", "import", str(photos), "--out", str(backgrounds))
+        synthgen("backgrounds", "import", str(photos), "--out", str(backgrounds))
     return (meshes, backgrounds, USER_CAMERA,
             f"the user path: {len(added)} YCB scans ({', '.join(added)}) on the real backgrounds, 640x480, fx 1067")
 
@@ -78,20 +65,9 @@ def _render(meshes: Path, backgrounds: Path, camera: list[str], out: Path, n: in
             held_out: bool) -> Path:
     """Render (or resume) one dataset: a training set with the default splits, or a held-out test split."""
     split = ["--split", "0:0:1"] if held_out else []
-    _synthgen("render", "--meshes", str(meshes), "--backgrounds", str(backgrounds), "--out", str(out), "-n", str(n),
+    synthgen("render", "--meshes", str(meshes), "--backgrounds", str(backgrounds), "--out", str(out), "-n", str(n),
               "--seed", str(seed), "--workers", "2", *camera, *flags, *split)
     return out
-
-
-def _scores(eval_dir: Path) -> dict:
-    m = json.loads((eval_dir / "eval.json").read_text())
-    per = m["per_class"]
-    return {"mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
-            "AP50_ellipse": per["ellipse"]["AP@0.5"], "AP50_rectangle": per["rectangle"]["AP@0.5"]}
-
-
-def _f(value: float | None) -> str:
-    return "-" if value is None else f"{value:.3f}"  # None: the set holds no label of that class
 
 
 def _table(rows: list[dict]) -> str:
@@ -100,11 +76,11 @@ def _table(rows: list[dict]) -> str:
             + [f"held-out {m} mAP@0.5 (0.5:0.95), AP50 ellipse / rectangle" for m in MODES] + ["real-dev tops at 0.5"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["row"], f"{r['steps']:,}", _f(r["own test"]["mAP@0.5"])]
+        cells = [r["row"], f"{r['steps']:,}", figure(r["own test"]["mAP@0.5"])]
         for m in MODES:
             s = r[f"held-out {m}"]
-            cells.append(f"{_f(s['mAP@0.5'])} ({_f(s['mAP@0.5:0.95'])}), {_f(s['AP50_ellipse'])} / "
-                         f"{_f(s['AP50_rectangle'])}")
+            cells.append(f"{figure(s['mAP@0.5'])} ({figure(s['mAP@0.5:0.95'])}), {figure(s['AP50_ellipse'])} / "
+                         f"{figure(s['AP50_rectangle'])}")
         real = r["real-dev"]
         cells.append(f"{real['found']} of {real['required']}, {real['strays']} strays" if real else "-")
         lines.append("| " + " | ".join(cells) + " |")
@@ -132,7 +108,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out = args.out.resolve()
     meshes, backgrounds, camera, what = _inputs(out)
     heldout_backgrounds = out / "heldout-backgrounds"
-    _synthgen("backgrounds", "demo", "--out", str(heldout_backgrounds), "--n", str(HELDOUT_BACKGROUNDS),
+    synthgen("backgrounds", "demo", "--out", str(heldout_backgrounds), "--n", str(HELDOUT_BACKGROUNDS),
               "--seed", str(HELDOUT_SEED), "--if-empty")
     data = {r: _render(meshes, backgrounds, camera, out / "data" / r, args.n, RENDER_SEED, ROWS[r], False)
             for r in names}
@@ -157,7 +133,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             sys.exit("error: a training or its scoring failed (its command is printed above); re-run to resume it")
         print(f"{', '.join(group)} trained and scored; load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
     rows = [{"row": r, "render_flags": ROWS[r], "steps": steps_trained(out / "runs" / run_name[r]),
-             **{name: _scores(eval_dir) for (_, _, eval_dir), name in zip(scores(r), sets)},
+             **{name: eval_scores(eval_dir) for (_, _, eval_dir), name in zip(scores(r), sets)},
              "real-dev": real_dev_tops(out / "runs" / run_name[r] / "best.pt") if REAL_DEV.is_dir() else None}
             for r in names]
     stem = ("modes" if names == ["paste", "scene"] else "modes-" + "-".join(names)) + ("-alone" if args.parallel == 1

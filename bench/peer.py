@@ -9,8 +9,9 @@ same held-out split; writes ``runs/bench/peer.json`` and keeps the peer's weight
    Ultralytics picks on the CPU and no data workers, offline, with its settings in runs/bench/peer-config,
    and Ultralytics' own exporter writes its ``best.onnx`` there too (``bench/peer_export.py``);
 3. synthgen trains in one process (``--processes 1``) with the same threads (``OMP_NUM_THREADS``) and no
-   data workers (its CPU default) for the same budget, with its default recipe, and ``synthgen
-   export-model`` writes its ``best.onnx``;
+   data workers (its CPU default) for the same budget, with its default recipe on the same images
+   (``--fresh-images 0``: a small dataset's top-up would give it images the peer never sees), and
+   ``synthgen export-model`` writes its ``best.onnx``;
 4. ``synthgen eval`` (this environment's) scores each on the held-out split ``H`` (``--split``, default test;
    default ``H``: the split ``bench_detector`` renders with another seed and other backgrounds into
    runs/bench/heldout) -- the peer through ``--weights ultralytics:PATH.onnx`` (:mod:`detector.ultralytics_peer`:
@@ -37,6 +38,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench.training import eval_scores
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "bench"
 FIND_PEER_PACKAGES = ("import importlib.util as u, sys; "
@@ -57,10 +60,7 @@ def _torch_threads(env: dict) -> int:
 
 def _scores(eval_json: Path) -> dict:
     """The five figures peer.json keeps, from an ``eval.json``."""
-    m = json.loads(eval_json.read_text())
-    return {"mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
-            "AP50_ellipse": m["per_class"]["ellipse"]["AP@0.5"],
-            "AP50_rectangle": m["per_class"]["rectangle"]["AP@0.5"], "fps": m["fps"]}
+    return {**eval_scores(eval_json.parent), "fps": json.loads(eval_json.read_text())["fps"]}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -117,7 +117,8 @@ def main(argv: list[str] | None = None) -> dict:
     _run([args.peer_python, ROOT / "bench" / "peer_export.py", peer_dir / "weights" / "best.pt"], env=offline)
     same_threads = {**quiet, "OMP_NUM_THREADS": str(threads)}
     _run(synthgen + ["train", "--data", data, "--out", ours_dir, "--budget", f"{budget_s:g}s", "--img", args.img,
-                     "--batch", args.batch, "--device", "cpu", "--workers", 0, "--processes", 1], env=same_threads)
+                     "--batch", args.batch, "--device", "cpu", "--workers", 0, "--processes", 1, "--fresh-images", 0],
+         env=same_threads)
     load["synthgen"] = os.getloadavg()
     _run(synthgen + ["export-model", ours_dir / "best.pt", "--onnx"], env=quiet)
     _run(synthgen + ["eval", "--weights", ours_dir / "best.pt", "--data", heldout, "--split", args.split,

@@ -8,6 +8,7 @@ compare best (``bench.ablation``, ``bench.modes``); a budget run's length in ste
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shlex
 import subprocess
@@ -15,6 +16,30 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def synthgen(*args: str, refused_ok: bool = False) -> bool:
+    """Run one ``synthgen`` command (quiet); False where it refused its input (exit 2) and ``refused_ok``."""
+    done = subprocess.run([sys.executable, "-m", "synthgen", *args], cwd=ROOT,
+                          env={**os.environ, "SYNTHGEN_QUIET": "1"})
+    if done.returncode == 2 and refused_ok:
+        return False
+    if done.returncode != 0:
+        sys.exit(f"error: `synthgen {' '.join(args)}` failed (exit {done.returncode}); fix it and re-run to resume")
+    return True
+
+
+def eval_scores(eval_dir: Path) -> dict:
+    """The four figures the accuracy tables keep, from ``synthgen eval``'s ``eval.json`` in ``eval_dir``."""
+    m = json.loads((eval_dir / "eval.json").read_text())
+    per = m["per_class"]
+    return {"mAP@0.5": m["mAP@0.5"], "mAP@0.5:0.95": m["mAP@0.5:0.95"],
+            "AP50_ellipse": per["ellipse"]["AP@0.5"], "AP50_rectangle": per["rectangle"]["AP@0.5"]}
+
+
+def figure(value: float | None) -> str:
+    """A score as the tables print it; "-" where the set holds no label of that class."""
+    return "-" if value is None else f"{value:.3f}"
 
 
 def train_then_score(run: Path, data: Path, flags: list[str], budget: str, scores: list[tuple[Path, str, Path]],
