@@ -50,7 +50,7 @@ bench: setup
 ## Then evaluate it beside the classical baseline on its test split (its own renders and backgrounds).
 ## Checkpoints: runs/train/best.pt and last.pt; re-running resumes, with the budget's
 ## remaining time. No tuning flags: `synthgen train`'s defaults are the best recipe measured (cpu preset at
-## 256 px on the fitted rectangle, SGD --lr 1e-2, --positive-iou 0.35, --anchor-fit, weight average, bf16, one
+## 256 px on the fitted rectangle, SGD at batch 16 and --lr 2e-2, --positive-iou 0.35, --anchor-fit, weight average, bf16, one
 ## process per core; bench/ABLATION.md) and its default budget, 40 minutes of wall-clock time to which the
 ## schedule, warm-up and decay are fitted.
 TRAIN_IMAGES ?= 12000

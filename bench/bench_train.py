@@ -8,7 +8,7 @@ defaults, run four ways on a 640x480 dataset of the demo objects --
 * one process with one thread and one data-loading process (``--processes 1 --workers 1``);
 
 and ``--processes 2`` once more in fp32 (``--no-mixed-precision``), against the default's half precision
-where the CPU computes bf16 natively (AVX512-BF16 or AMX).
+where the CPU computes bf16 natively (AVX512-BF16 or AMX), and once at batch 8 (the default until batch 16).
 
 Each run trains :data:`EPOCHS` epochs of :data:`IMAGES` images with no validation split, so an epoch's
 seconds in ``log.csv`` are training alone; the rate is the images of the later epochs over their seconds
@@ -27,7 +27,7 @@ from pathlib import Path
 
 from bench import Row
 
-IMAGES = 320  # batch 8: 40 steps an epoch
+IMAGES = 320  # batch 16: 20 steps an epoch
 EPOCHS = 3
 
 
@@ -75,8 +75,10 @@ def run() -> list[Row]:
         loads.append(os.getloadavg()[0])
         fp32 = _rate(data, tmp / "fp32", 1, 2, 0, "--no-mixed-precision")
         loads.append(os.getloadavg()[0])
+        batch8 = _rate(data, tmp / "batch8", 1, 2, 0, "--batch", "8")
+        loads.append(os.getloadavg()[0])
         precision = load_checkpoint(tmp / "ddp" / "last.pt")["args"]["precision"]
-    setting = f"cpu preset defaults, 640x480 demo set, batch 8; load average {min(loads):.1f}-{max(loads):.1f}"
+    setting = f"cpu preset defaults, 640x480 demo set, batch 16; load average {min(loads):.1f}-{max(loads):.1f}"
     return [
         Row("training images/s, one process, one thread", one, "img/s", setting),
         Row(f"training images/s, one process, {cores} threads", threads, "img/s", f"{threads / one:.2f}x one thread"),
@@ -86,4 +88,6 @@ def run() -> list[Row]:
             f"{loader / one:.2f}x the same without it (first row)"),
         Row("training images/s, 2 processes x 1 thread, fp32 (--no-mixed-precision)", fp32, "img/s",
             f"the default (the network in {precision}): {ddp / fp32:.2f}x"),
+        Row("training images/s, 2 processes x 1 thread, batch 8", batch8, "img/s",
+            f"the default batch of 16: {ddp / batch8:.2f}x"),
     ]

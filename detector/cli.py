@@ -22,16 +22,20 @@ from synthgen.options import SEED
                    "are fitted to it and the run stops on time with its checkpoints (default: 40m; a resumed run "
                    "keeps its own budget's remaining time).")
 @click.option("--epochs", type=int, default=None, help="Train this many epochs instead of a budget (wins when given).")
-@click.option("--batch", type=int, default=8, show_default=True)
+@click.option("--batch", type=int, default=16, show_default=True,
+              help="Images a step, shared by the processes. 16 (at twice the rate) against 8 in 40 minutes: "
+                   "held-out mAP@0.5 0.795-0.838 against 0.768-0.823 on ten sets of make train's path, and above "
+                   "on all eight of the user path's (bench/ABLATION.md).")
 @click.option("--img", type=int, default=None,
               help="Input size (multiple of 32); default: the preset's (cpu 256, paper 416). For the cpu preset "
                    "320 and 416 lost in 20 minutes, and 192 in 40 (held-out scene mAP@0.5 0.203 against "
                    "0.212-0.263); under today's recipe 320 lost in 40 (0.613-0.640 against 0.643-0.671 on four "
                    "sets of the demo objects; bench/ABLATION.md).")
 @click.option("--device", default="auto", show_default=True, help="auto | cpu | cuda[:N]")
-@click.option("--lr", type=float, default=1e-2, show_default=True,
-              help="The starting rate (after the burn-in). 2e-2 trailed on both paths: validation mAP@0.5 0.416 "
-                   "against 0.542 at 1,800 steps on make train's (bench/ABLATION.md).")
+@click.option("--lr", type=float, default=None,
+              help="The starting rate (after the burn-in); default: 1.25e-3 per image of --batch (2e-2 at 16, 1e-2 "
+                   "at 8). At batch 8, 2e-2 trailed 1e-2 on both paths: validation mAP@0.5 0.416 against 0.542 at "
+                   "1,800 steps on make train's (bench/ABLATION.md).")
 @click.option("--lr-schedule", type=click.Choice(["step", "cosine"]), default="step", show_default=True,
               help="step: --lr for 2/3 of the iterations, then /10 (the paper's); cosine: down to --lr/100. Cosine "
                    "lost: validation mAP@0.5 0.368 against 0.503 after 6,600 steps of 40 minutes (bench/ABLATION.md).")

@@ -4,9 +4,10 @@ a checkpoint every epoch, resumable, logged.
 Schedule (``lr_schedule``): ``step``, the paper's, is learning rate ``lr`` for the first two thirds of all
 iterations, then ``lr / 10``; ``cosine`` falls from ``lr`` to ``lr / 100`` along half a cosine, as the
 YOLOv5 and YOLOv8 recipes do.
-Four departures from the paper's settings are the defaults. Three were measured: ``lr`` 1e-2 (from scratch
-in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs: training
-loss 27.9 at 1e-3 vs 19.2 at 1e-2), ``positive_iou`` 0.35 (several responsible anchors per label,
+Four departures from the paper's settings are the defaults. Three were measured: ``lr`` 1e-2 at batch 8
+(from scratch in a half-hour budget the paper's 1e-3 lags: cpu preset, 300 rendered images at 256, 10 epochs:
+training loss 27.9 at 1e-3 vs 19.2 at 1e-2; the default batch is 16 now, at twice the rate: :func:`default_lr`),
+``positive_iou`` 0.35 (several responsible anchors per label,
 :mod:`detector.loss`: about 7, against about 4 at 0.5, which it beat in 40 minutes by 0.06-0.08 mAP@0.5 on
 a held-out set that had no part in the choice, two seeds) and ``anchor_fit`` (their confidence targets graded
 by their anchors' fit: in 40 minutes 0.029-0.070 mAP@0.5 above targets of 1 on six held-out sets of the demo
@@ -75,6 +76,8 @@ from synthgen.errors import UserError, output_folder
 from synthgen.progress import progress
 
 DEFAULT_BUDGET_S = 40 * 60  # the cpu preset on 3,000 images finishes within 45 minutes on 2 cores
+DEFAULT_BATCH = 16
+LR_PER_IMAGE = 1.25e-3  # the default rate is this times the batch: 2e-2 at 16, the 1e-2 measured at 8 (linear scaling)
 PROBE_STEPS = 10  # a budget run sets its length once it has timed this many steps
 PACE_STEPS = 50  # ... and re-plans from the mean time of this many latest steps
 WARMUP_SHARE = 0.15  # a budget run's burn-in takes at most this share of its iterations
@@ -188,7 +191,14 @@ def flag_words(flags: dict) -> str:
     return " ".join(words)
 
 
-def check_flags(preset: str, img: int | None, epochs: int | None, budget: float | None, batch: int, lr: float,
+def default_lr(batch: int) -> float:
+    """The starting rate when none is given: :data:`LR_PER_IMAGE` per image of the batch, so that a step's
+    average gradient moves the weights as far per image seen at any batch size (Goyal et al.'s linear rule)."""
+    return LR_PER_IMAGE * batch
+
+
+def check_flags(preset: str, img: int | None, epochs: int | None, budget: float | None, batch: int,
+                lr: float | None,
                 optimizer: str, angle_loss: str, positive_iou: float | None, head_residual: str | None, box_loss: str,
                 lr_schedule: str, mosaic: float, width: float | None, workers: int | None) -> None:
     """A UserError for the first flag of :func:`train` out of its range, before anything is written (the CLI
@@ -200,7 +210,7 @@ def check_flags(preset: str, img: int | None, epochs: int | None, budget: float 
         raise UserError(f"--angle-loss {angle_loss!r}: choose one of {', '.join(ANGLE_LOSSES)}")
     if (epochs is not None and epochs < 1) or batch < 1 or (budget is not None and budget <= 0):
         raise UserError(f"--epochs {epochs}, --budget {budget} s and --batch {batch} must be positive")
-    if not lr > 0:
+    if lr is not None and not lr > 0:
         raise UserError(f"--lr {lr:g} must be a positive learning rate, e.g. 1e-3")
     if positive_iou is not None and not positive_iou > 0:
         raise UserError(f"--positive-iou {positive_iou:g} must be positive: an IoU in (0, 1], or above 1 for the "
@@ -264,8 +274,9 @@ def _write_log(out: Path, history: list[dict]) -> None:
 
 
 def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int | None = None,
-          budget: float | None = None, batch: int = 8, img: int | None = None, device: str = "auto",
-          resume: bool = False, seed: int = 0, lr: float = 1e-2, momentum: float = 0.9, weight_decay: float = 5e-4,
+          budget: float | None = None, batch: int = DEFAULT_BATCH, img: int | None = None, device: str = "auto",
+          resume: bool = False, seed: int = 0, lr: float | None = None, momentum: float = 0.9,
+          weight_decay: float = 5e-4,
           angle_loss: str = "periodic", burn_in: int = 200, workers: int | None = None, augment: bool = True,
           positive_iou: float | None = 0.35, optimizer: str = "sgd", average: bool = True,
           neighbour_cells: bool = False, iou_objectness: bool = False, anchor_fit: bool = True, rect: bool = True,
@@ -275,6 +286,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
 
     ``data``: a dataset folder, or a list of ``FOLDER[:FRACTION]`` to mix (:func:`detector.mixing.parse_data`).
     ``epochs`` (wins when given) or ``budget`` seconds (default :data:`DEFAULT_BUDGET_S`): how long.
+    ``lr``: the starting rate; by default :func:`default_lr` of ``batch``.
     ``resume``: continue the run in ``OUT`` from its ``last.pt`` (starting fresh when there is none), with
     its own budget's remaining time unless ``epochs`` is given.
     Without it, an ``OUT`` that already holds a run is refused rather than overwritten.
@@ -296,6 +308,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
     """
     started = time.perf_counter()
     out = output_folder(out)
+    lr = default_lr(batch) if lr is None else lr
     check_flags(preset=preset, img=img, epochs=epochs, budget=budget, batch=batch, lr=lr, optimizer=optimizer,
                 angle_loss=angle_loss, positive_iou=positive_iou, head_residual=head_residual, box_loss=box_loss,
                 lr_schedule=lr_schedule, mosaic=mosaic, width=width, workers=workers)

@@ -294,7 +294,8 @@ def test_budget_run_stops_on_time_and_a_resumed_one_has_the_time_left(tmp_path, 
     schedule, history = ckpt["schedule"], ckpt["history"]
     assert schedule["budget_s"] == budget and history[-1]["iterations"] == schedule["total"] > 6
     assert spent < schedule["spent_s"] <= budget + 1.0  # on time (1 s for a slow last step on a shared machine)
-    assert history[-1]["lr"] == pytest.approx(1e-3)  # the decay fitted into the budget (default lr 1e-2)
+    # the decay fitted into the budget; the default rate is 1.25e-3 per image of the batch of 2
+    assert history[-1]["lr"] == pytest.approx(2.5e-4)
     assert (tmp_path / "run" / "best.pt").is_file()
     train(data, out=tmp_path / "run", resume=True, **kw)  # a finished budget run takes no further step
     assert load_checkpoint(tmp_path / "run" / "last.pt")["history"] == history
