@@ -64,7 +64,7 @@ def _scores(eval_json: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from detector.train import parse_duration
+    from detector.train import DEFAULT_BATCH, parse_duration
     from detector.data import load_split
     from detector.model import PRESETS
     from synthgen.atomic import write_json
@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--heldout", type=Path, default=None)
     parser.add_argument("--split", choices=("train", "val", "test"), default="test", help="the held-out split")
     parser.add_argument("--img", type=int, default=PRESETS["cpu"].img, help="both detectors' input size")
-    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--batch", type=int, default=DEFAULT_BATCH,
+                        help="both detectors' batch: synthgen's default, which is Ultralytics' default too")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     budget_s = parse_duration(args.budget)

@@ -263,6 +263,8 @@ def _assemble(config: RenderConfig, inputs) -> dict:
     info = {"description": "synthgen synthetic dataset", "version": __version__,
             "coordinates": "pixel centres: (0, 0) is the centre of the top-left pixel; rbox angle in degrees"}
     per_class, per_object, per_split, ignored = Counter(), Counter(), {}, 0
+    # the splits whose backgrounds and distractors dataset.json lists: all, or those a --more-train run wrote
+    listed = {split for split, r in config.written_ranges.items() if r or not config.more_train}
     for split, indices in config.written_ranges.items():
         records = [json.loads(record_path(out, i).read_text()) for i in indices]
         doc = coco.assemble(records, info)
@@ -280,10 +282,9 @@ def _assemble(config: RenderConfig, inputs) -> dict:
         "counts": {"images": config.written_count, "splits": per_split, "per_class": dict(sorted(per_class.items())),
                    "per_object": dict(sorted(per_object.items())),
                    **({"ignored": ignored} if config.partly_seen == "ignore" else {})},
-        "backgrounds": {split: names if config.written_ranges[split] or not config.more_train else []
+        "backgrounds": {split: names if split in listed else []
                         for split, names in inputs.split_background_names().items()},
-        "distractors": {split: [d.asset.name for d in distractors]
-                        if config.written_ranges[split] or not config.more_train else []
+        "distractors": {split: [d.asset.name for d in distractors] if split in listed else []
                         for split, distractors in split_distractors(config, inputs.folder_distractors).items()},
         **({"procedural_objects": {split: [o.record() for o in objects] for split, objects in inputs.procedural.items()}}
            if config.procedural_objects else {}),
