@@ -19,6 +19,14 @@ from detector.detect import Detection
 from synthgen.geometry import normalize_rbox, rotated_nms
 
 
+#: An ellipse fit whose longer axis is more than this many times the contour's bounding-box diagonal (plus
+#: a few px) cannot reach ``min_fit``: a window that wide holds at most 0.61 of such an ellipse's area, which
+#: bounds its pixel IoU with the contour. It scores 0 without being drawn. The algebraic fit of a nearly
+#: straight edge band is a sliver of a huge ellipse: one test image of ``make train`` asked for a 257,898 x
+#: 258,260 px window (62 GiB). A rectangle fit never leaves the contour's reach.
+MAX_FIT_REACH = 2.0
+
+
 def _filled(shape_hw, offset, draw) -> np.ndarray:
     mask = np.zeros(shape_hw, np.uint8)
     draw(mask, offset)
@@ -69,14 +77,17 @@ class ClassicalDetector:
         (ex, ey), (ew, eh), ea = cv2.fitEllipse(contour)
         (rx, ry), (rw, rh), ra = cv2.minAreaRect(contour)
         x, y, w, h = cv2.boundingRect(contour)
-        pad = int(max(ew, eh, rw, rh)) // 2 + 2
+        ellipse_in_reach = max(ew, eh) <= MAX_FIT_REACH * np.hypot(w, h) + 4  # False for NaN axes too
+        pad = int(max(rw, rh, *((ew, eh) if ellipse_in_reach else ()))) // 2 + 2
         window = (h + 2 * pad, w + 2 * pad)
         off = np.array([x - pad, y - pad], np.float64)
         region = _filled(window, off, lambda m, o: cv2.drawContours(m, [contour - o.astype(np.int32)], -1, 1, -1))
-        ellipse = _filled(window, off, lambda m, o: cv2.ellipse(m, ((ex - o[0], ey - o[1]), (ew, eh), ea), 1, -1))
         rect = _filled(window, off, lambda m, o: cv2.fillPoly(
             m, [np.round(cv2.boxPoints(((rx - o[0], ry - o[1]), (rw, rh), ra))).astype(np.int32)], 1))
-        iou_e, iou_r = _mask_iou(region, ellipse), _mask_iou(region, rect)
+        iou_e, iou_r = 0.0, _mask_iou(region, rect)
+        if ellipse_in_reach:
+            iou_e = _mask_iou(region, _filled(window, off, lambda m, o: cv2.ellipse(
+                m, ((ex - o[0], ey - o[1]), (ew, eh), ea), 1, -1)))
         if iou_e >= iou_r:
             return "ellipse", np.array([ex, ey, ew, eh, ea], np.float64), iou_e
         return "rectangle", np.array([rx, ry, rw, rh, ra], np.float64), iou_r

@@ -579,6 +579,38 @@ def test_classical_baseline_finds_clean_drawn_shapes(tmp_path):
     assert metrics["mAP@0.5"] > 0.8, metrics
 
 
+#: a contour traced round a long, nearly straight edge band of one of make train's test images (approxPolyDP, 3 px)
+EDGE_BAND = [[96, 37], [94, 450], [111, 465], [140, 467], [135, 477], [139, 479], [152, 451], [189, 462], [206, 409],
+             [201, 405], [208, 369], [197, 365], [191, 382], [190, 376], [182, 372], [183, 360], [173, 355], [169, 384],
+             [165, 380], [160, 389], [147, 442], [136, 431], [112, 425], [110, 431], [133, 433], [147, 442], [147, 448],
+             [96, 435]]
+
+
+def test_classical_baseline_leaves_an_ellipse_fit_far_beyond_its_contour_undrawn(monkeypatch):
+    """The algebraic ellipse fit of an edge band can be a sliver of a huge ellipse (here a 15,000 px axis for a
+    443 px contour): it cannot reach min_fit, so it scores 0 and is never rasterised, and no window outgrows
+    the contour's reach (such a fit once asked for a 62 GiB mask). A fit within reach is still drawn."""
+    from detector import classical
+
+    drawn = np.zeros((480, 640), np.uint8)
+    cv2.drawContours(drawn, [np.array(EDGE_BAND, np.int32)], -1, 255, -1)
+    contour = max(cv2.findContours(drawn, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0], key=len)
+    _, _, w, h = cv2.boundingRect(contour)
+    assert max(cv2.fitEllipse(contour)[1]) > 10 * np.hypot(w, h)  # the case
+    windows = []
+    filled = classical._filled
+    monkeypatch.setattr(classical, "_filled", lambda shape, off, draw: windows.append(shape) or filled(shape, off, draw))
+    shape, rbox, score = classical.ClassicalDetector()._classify(contour)
+    assert shape == "rectangle" and score < 0.85 and len(windows) == 2
+    assert max(windows[0]) <= 2 * max(w, h) + 8
+    windows.clear()
+    ring = np.zeros((240, 320), np.uint8)
+    cv2.ellipse(ring, ((160, 120), (120, 70), 20), 255, 3)
+    for contour in cv2.findContours(ring, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0]:
+        shape, rbox, score = classical.ClassicalDetector()._classify(contour)
+        assert shape == "ellipse" and score > 0.9 and len(windows) == 3
+
+
 def test_weight_average_folds_each_step_with_its_decay_and_copies_counters():
     model = torch.nn.Sequential(torch.nn.Linear(2, 1), torch.nn.BatchNorm1d(1))
     average = WeightAverage(model)
