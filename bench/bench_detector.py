@@ -36,7 +36,7 @@ def _rate(fn, seconds: float = 3.0, warmup: int = 2) -> float:
 
 
 def _model_rows(threads: int) -> list[Row]:
-    from detector.detect import Detector, detection_size
+    from detector.detect import Detector
     from detector.model import CLASS_NAMES
 
     torch.set_num_threads(threads)
@@ -50,10 +50,10 @@ def _model_rows(threads: int) -> list[Row]:
             fwd = _rate(lambda: model(x), seconds=3.0 if preset == "cpu" else 6.0, warmup=1)
         rows.append(Row(f"{preset} forward FPS @{size}, {threads} thread(s)", fwd, "img/s",
                         "target >= 30 for cpu on 2 cores" if preset == "cpu" else "paper preset, same run"))
-        if preset == "cpu":  # at the size detector.load gives a trained checkpoint
-            det = Detector(model, CLASS_NAMES, torch.device("cpu"), conf=0.25, size=detection_size(size))
-            rows.append(Row(f"cpu detect() FPS @{det.size} (640x480 in, letterbox+NMS), {threads} thread(s)",
-                            _rate(lambda: det.detect(image)), "img/s", f"forward alone at {size}, row above"))
+        if preset == "cpu":
+            det = Detector(model, CLASS_NAMES, torch.device("cpu"), conf=0.25)
+            rows.append(Row(f"cpu detect() FPS @{size} (640x480 in, letterbox+NMS), {threads} thread(s)",
+                            _rate(lambda: det.detect(image)), "img/s", "forward alone, row above"))
     return rows
 
 

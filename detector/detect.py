@@ -23,12 +23,6 @@ from synthgen.geometry import normalize_rbox, rotated_nms, transform_rbox
 from synthgen.pictures import IMAGE_SUFFIXES, SHAPE_COLOURS_BGR, PictureError, image_files, read_picture, write_png
 
 GREEN = (0, 255, 0)  # BGR, the score text
-#: ``detect`` letterboxes a frame to this many times the side a network trained at. Training zooms each image
-#: by 0.75-1.25 (:class:`detector.data.Augmentation`), and the cpu preset (256 px) found more tops at 320, the
-#: zoom's top, than at 256, 288 or 352: held-out mAP@0.5 0.857 against 0.815 over ten sets of ``make train``'s
-#: objects, and 0.755 against 0.735 over eight of the user path's scans (``bench/ABLATION.md``, "Detecting at
-#: a quarter above the training size"). The paper preset was not measured.
-DETECTION_ZOOM = 1.25
 
 
 @dataclass(frozen=True)
@@ -129,26 +123,18 @@ def rect_letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray
     return warp(image, A, canvas), A
 
 
-def detection_size(img: int, augmented: bool = True) -> int:
-    """The letterbox side ``detect`` uses for a network trained at ``img`` px: :data:`DETECTION_ZOOM` times it,
-    to the backbone's stride of 32 (320 for 256), or ``img`` itself for one trained without augmentation
-    (``--no-augment``), which never saw an object larger than its own size."""
-    return int(round(img * DETECTION_ZOOM / 32)) * 32 if augmented else img
-
-
 class Detector:
     """A trained network with its anchors, class names and input size; ``detect(image_bgr)``.
 
     ``rect``: letterbox onto the smallest rectangular canvas (:func:`rect_letterbox`) instead of the
-    square -- the same scale, less padding; video uses it for speed. ``size``: the letterbox side
-    (default the network's training size; :func:`load` gives :func:`detection_size`).
+    trained square -- the same scale, less padding; video uses it for speed.
     """
 
     def __init__(self, model: RotatedDetector, class_names, device: torch.device, conf: float = 0.25,
-                 iou: float = 0.45, rect: bool = False, size: int | None = None):
+                 iou: float = 0.45, rect: bool = False):
         self.model = model.to(device).eval()
         self.class_names, self.device, self.conf, self.iou, self.rect = tuple(class_names), device, conf, iou, rect
-        self.size = size or model.config.img
+        self.size = model.config.img
         self.name = model.config.preset
 
     @torch.inference_mode()
@@ -191,8 +177,7 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ``"ultralytics:PATH"`` for a YOLO-OBB peer (:mod:`detector.ultralytics_peer`). On the CPU a
     checkpoint's up-to-date ONNX export runs instead of torch, being faster (:mod:`detector.onnx_model`),
     unless ``onnx`` is False. ``rect``: see :class:`Detector`; by default the canvas the checkpoint was
-    trained on (``synthgen train --rect``), letterboxed to :func:`detection_size` of its training size; the
-    baseline works on the image itself."""
+    trained on (``synthgen train --rect``); the baseline works on the image itself."""
     if str(weights) == "classical":
         from detector.classical import ClassicalDetector
 
@@ -209,19 +194,17 @@ def load(weights: str | Path, device: str = "auto", conf: float = 0.25, iou: flo
     ckpt = load_checkpoint(weights, dev)
     config = ModelConfig.from_json(ckpt["config"])
     anchors = torch.as_tensor(ckpt["anchors"])
-    args = ckpt.get("args", {})
     if rect is None:
-        rect = bool(args.get("rect", False))
-    size = detection_size(config.img, bool(args.get("augment", True)))
+        rect = bool(ckpt.get("args", {}).get("rect", False))
     if onnx and dev.type == "cpu":
         from detector.onnx_model import onnx_network
 
-        network = onnx_network(Path(weights), config, anchors, any_size=rect or size != config.img)
+        network = onnx_network(Path(weights), config, anchors, any_size=rect)
         if network is not None:
-            return Detector(network, ckpt["class_names"], dev, conf, iou, rect, size)
+            return Detector(network, ckpt["class_names"], dev, conf, iou, rect)
     model = RotatedDetector(config, anchors)
     model.load_state_dict(ckpt["model"])
-    return Detector(model, ckpt["class_names"], dev, conf, iou, rect, size)
+    return Detector(model, ckpt["class_names"], dev, conf, iou, rect)
 
 
 def draw(image: np.ndarray, detections: list[Detection], thickness: int = 2) -> np.ndarray:

@@ -105,7 +105,7 @@ def cpu_session(path: Path):
 def onnx_network(weights: Path, config, anchors: torch.Tensor, any_size: bool = False) -> OnnxNetwork | None:
     """The network of ``weights`` run by onnxruntime, when ``weights`` with ``.onnx`` was exported from
     this very checkpoint and onnxruntime is installed; else None (a stale export is named in a warning).
-    ``any_size``: only an export that takes any canvas size (not an older one of the trained square alone)."""
+    ``any_size``: only an export that takes any canvas size (not an older one of the square alone)."""
     path = Path(weights).with_suffix(".onnx")
     if not path.is_file():
         return None
@@ -119,7 +119,7 @@ def onnx_network(weights: Path, config, anchors: torch.Tensor, any_size: bool = 
               f"(re-run `synthgen export-model {weights} --onnx`)", file=sys.stderr)
         return None
     if any_size and not all(isinstance(n, str) for n in session.get_inputs()[0].shape[2:]):
-        print(f"warning: {path} takes only the {config.img}x{config.img} canvas; running torch on the canvas detection "
-              f"uses (re-run `synthgen export-model {weights} --onnx` for an export of any size)", file=sys.stderr)
+        print(f"warning: {path} takes only the {config.img}x{config.img} canvas; running torch on the rectangular "
+              f"letterbox (re-run `synthgen export-model {weights} --onnx` for an export of any size)", file=sys.stderr)
         return None
     return OnnxNetwork(session, config, anchors)

@@ -63,7 +63,7 @@ import torch
 from detector import ddp
 from detector.anchors import fit_anchors
 from detector.data import Augmentation, RboxDataset, canvas_label_sizes, collate, load_split, training_canvas
-from detector.detect import Detector, detection_size, half_precision, load_checkpoint, resolve_device
+from detector.detect import Detector, half_precision, load_checkpoint, resolve_device
 from detector.ema import WeightAverage
 from detector.evaluate import compute_metrics, run_detector
 from detector.loss import ANGLE_LOSSES, BOX_LOSSES, detection_loss
@@ -245,16 +245,13 @@ def save_checkpoint(path: Path, state: dict) -> None:
         torch.save(state, tmp)
 
 
-def validate(model: RotatedDetector, records, device, rect: bool, augmented: bool) -> dict | None:
+def validate(model: RotatedDetector, records, device, rect: bool) -> dict | None:
     """mAP of the model as it stands on ``records`` (eval mode, low confidence threshold), each image on
-    the square canvas or, with ``rect``, on its fitted rectangle, at the size ``detect`` will use
-    (:func:`detector.detect.detection_size`), so that ``best.pt`` is the best detector as it will run.
-    Several training processes each score a share of the images with process 0's weights; process 0 gets
-    the mAP, the others ``None``."""
+    the square canvas or, with ``rect``, on its fitted rectangle. Several training processes each score a
+    share of the images with process 0's weights; process 0 gets the mAP, the others ``None``."""
     was_training = model.training
     ddp.same_weights(model)
-    detector = Detector(model, CLASS_NAMES, device, conf=0.01, rect=rect,
-                        size=detection_size(model.config.img, augmented))
+    detector = Detector(model, CLASS_NAMES, device, conf=0.01, rect=rect)
     predictions, _ = run_detector(detector, ddp.share(records), desc="val")
     model.train(was_training)
     predictions = ddp.gather_shares(predictions, len(records))
@@ -460,7 +457,7 @@ def train(data, preset: str = "cpu", out: str | Path = "runs/train", epochs: int
             break
         t_end = time.perf_counter()
         row = {"epoch": epoch + 1, "iterations": iteration, "lr": rate, **{k: v / steps for k, v in sums.items()}}
-        val = validate(kept_model, val_records, dev, rect, augment) if val_records else None  # each process a share
+        val = validate(kept_model, val_records, dev, rect) if val_records else None  # each process a share
         if rank == 0:
             row["val_mAP@0.5"] = val["mAP@0.5"] if val else None
             row["val_mAP@0.5:0.95"] = val["mAP@0.5:0.95"] if val else None

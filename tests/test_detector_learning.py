@@ -13,12 +13,10 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from detector.data import load_split, read_image
-from detector.detect import Detector, detect, detection_size, half_precision, load, load_checkpoint
+from detector.detect import detect, half_precision, load, load_checkpoint
 from synthgen.pictures import SHAPE_COLOURS_BGR
-from detector.evaluate import compute_metrics, evaluate
-from detector.model import CLASS_NAMES
-from detector.train import train, validate
+from detector.evaluate import evaluate
+from detector.train import train
 from synthgen.cli import main
 from test_detector import make_toy_dataset
 
@@ -113,33 +111,6 @@ def test_checkpoint_round_trips_into_detect(rendered8, trained, tmp_path):
         assert (drawn == colour).all(axis=1).any()
 
 
-def test_detection_letterboxes_a_quarter_above_the_trained_size_after_augmented_training(rendered8, trained,
-                                                                                          tmp_path):
-    """A network trained with zoom augmentation detects on a canvas 1.25 times its training size (to the stride
-    of 32), and validation scores it there; one trained without augmentation detects at its own size."""
-    assert (detection_size(256), detection_size(416), detection_size(256, augmented=False)) == (320, 512, 256)
-    assert load(trained / "last.pt", "cpu").size == 160  # the fixture trained with --no-augment
-    ckpt = load_checkpoint(trained / "last.pt")
-    ckpt["args"]["augment"] = True
-    torch.save(ckpt, tmp_path / "augmented.pt")
-    detector = load(tmp_path / "augmented.pt", "cpu", onnx=False)
-    assert detector.size == 192
-    seen = []
-    forward = detector.model.forward
-    detector.model.forward = lambda x: seen.append(tuple(x.shape[2:])) or forward(x)
-    detector.detect(cv2.imread(str(next((rendered8 / "images" / "train").iterdir()))))
-    assert seen == [(160, 192)]  # 320x240 letterboxed to 192 on the fitted canvas
-    records = load_split(rendered8, "train")
-    model = detector.model
-    model.forward = forward
-    at_size = {augmented: validate(model, records, torch.device("cpu"), rect=True, augmented=augmented)
-               for augmented in (False, True)}
-    scored = [compute_metrics([Detector(model, CLASS_NAMES, torch.device("cpu"), conf=0.01, rect=True, size=s)
-                               .detect(read_image(r.path)) for r in records], [r.targets for r in records])[0]
-              for s in (160, 192)]
-    assert [at_size[False], at_size[True]] == scored and scored[0] != scored[1]
-
-
 def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path):
     result = _cli("eval", "--weights", trained / "last.pt", "--weights", "classical", "--data", rendered8,
                   "--split", "train", "--out", tmp_path, "--device", "cpu")
@@ -151,7 +122,9 @@ def test_eval_cli_compares_checkpoint_and_classical(rendered8, trained, tmp_path
 
 
 def test_checkpoint_tracks_a_video_of_the_rendered_images(rendered8, trained, tmp_path):
+    from detector.data import load_split
     from detector.detect import Detection
+    from detector.evaluate import compute_metrics
     from detector.video import detect_video
 
     records = load_split(rendered8, "train")
@@ -375,22 +348,26 @@ def test_train_starts_its_own_processes_as_torchrun_would(tmp_path):
 def _validate_in_two_processes(weights: Path, data: Path):
     """Process r of :func:`detector.ddp.launch`: validation of ``weights`` on ``data``'s train split in a group."""
     from detector import ddp
+    from detector.data import load_split
+    from detector.train import validate
 
     ddp.start(torch.device("cpu"))
     model = load(weights, device="cpu").model
     if ddp.world()[0]:  # process 0's weights must be what every share is scored with
         torch.nn.init.zeros_(next(model.parameters()))
     try:
-        return validate(model, load_split(data, "train"), torch.device("cpu"), rect=True, augmented=False)
+        return validate(model, load_split(data, "train"), torch.device("cpu"), rect=True)
     finally:
         ddp.finish()
 
 
 def test_validation_shared_by_two_processes_scores_as_one_does(rendered8, trained):
     from detector import ddp
+    from detector.data import load_split
+    from detector.train import validate
 
     alone = validate(load(trained / "last.pt", device="cpu").model, load_split(rendered8, "train"),
-                     torch.device("cpu"), rect=True, augmented=False)
+                     torch.device("cpu"), rect=True)
     assert alone["mAP@0.5"] > 0.3  # the overfitted model finds its tops: a score worth comparing
     shared = ddp.launch(2, _validate_in_two_processes, weights=trained / "last.pt", data=rendered8)
     assert shared == alone
