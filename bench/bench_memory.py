@@ -39,8 +39,9 @@ for viewpoint in fibonacci_viewpoints(30, ViewSpec.parse("30:90", "0.4:1.2", "-1
     t = time.process_time()
     render_sprite(asset, entry.primitive, make_camera(), viewpoint, sample_lighting(rng), sample_appearance(rng))
     cpu.append(time.process_time() - t)
-print(np.median(cpu[5:]))
+print("median sprite CPU s:", np.median(cpu[5:]), flush=True)
 """
+_SPRITE_MARK = "median sprite CPU s:"  # PyOpenGL may print more on stdout as the interpreter shuts down
 
 
 def _children_rss_mb(pid: int) -> dict[int, float]:
@@ -87,7 +88,8 @@ def _peak_worker_mb(config: RenderConfig) -> tuple[float, float]:
 def _sprite_cpu_ms(library: Path, key: str) -> float:
     out = subprocess.run([sys.executable, "-c", _SPRITE_TIMER, str(library), key], check=True,
                          capture_output=True, text=True).stdout
-    return float(out.strip().splitlines()[-1]) * 1e3
+    (figure,) = [line for line in out.splitlines() if line.startswith(_SPRITE_MARK)]
+    return float(figure.removeprefix(_SPRITE_MARK)) * 1e3
 
 
 def run() -> list[Row]:
