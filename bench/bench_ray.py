@@ -55,9 +55,12 @@ def run() -> list[Row]:
         base = RenderConfig(meshes=_library(root), backgrounds=root / "backgrounds", out=root / "unused",
                             n=N_IMAGES, seed=0, viewpoints=VIEWPOINTS, cache_dir=root / "sprites", workers=CPUS)
         maker = ImageMaker(base)  # warm the sprite cache: every bank entry rendered once, before timing
-        for name in maker.names:
-            for k in range(base.viewpoints):
-                maker.sprite(name, k)
+        for split, banks in maker.banks.items():
+            for name, bank in banks.items():
+                for entry in bank:
+                    maker.sprite(name, entry)
+            for name, entry in maker.distractor_banks[split]:
+                maker.sprite(name, entry)
 
         command = "synthgen render (bench)"
         local_s = _timed(lambda: writer.render(base.replace(out=root / "local"), command=command))
