@@ -242,6 +242,19 @@ def test_durations_parse_and_bad_ones_are_user_errors():
             parse_duration(bad)
 
 
+def test_the_cli_trains_at_the_default_batch_and_its_rate():
+    """`synthgen train` with no --batch or --lr gets train()'s batch and the linear rule's rate for it (the CLI
+    spells the batch out for its help, so the two must not drift apart)."""
+    import inspect
+
+    from detector.cli import train as train_command
+    from detector.train import DEFAULT_BATCH, default_lr
+
+    defaults = {p.name: p.default for p in train_command.params}
+    assert defaults["batch"] == DEFAULT_BATCH == inspect.signature(train).parameters["batch"].default
+    assert defaults["lr"] is None and default_lr(16) == pytest.approx(2e-2) and default_lr(8) == pytest.approx(1e-2)
+
+
 def test_a_budget_plan_fits_steps_and_epoch_ends_into_the_time_left(monkeypatch):
     import detector.train as train_module
 
