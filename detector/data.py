@@ -117,7 +117,7 @@ class Augmentation:
     """Ranges of the random training transforms."""
 
     scale: tuple[float, float] = (0.75, 1.25)
-    translate: float = 0.25  # at most this fraction of the canvas, and never pushing a label out
+    translate: float = 0.25  # at most this fraction of the canvas, never pushing a label's part in the image out
     flips: bool = True  # left-right only: a mirror keeps the table's up
     hue: float = 0.015  # fraction of the hue circle
     saturation: float = 0.5  # multiplicative: 1 +- this
@@ -145,20 +145,19 @@ def training_canvas(records: list[ImageRecord], size: int) -> tuple[int, int]:
     return fitted_canvas(*shapes.pop(), size) if len(shapes) == 1 else (size, size)
 
 
-def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], rboxes: np.ndarray,
+def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], points: np.ndarray,
                    aug: Augmentation) -> np.ndarray:
     """A random similarity (3x3) on the canvas (a square's side, or (width, height)) that keeps all of
-    ``rboxes`` (canvas px) inside it."""
+    ``points`` (M, 2) (canvas px) inside it."""
     width, height = canvas_size(canvas)
     extent = np.array([width - 1, height - 1], dtype=np.float64)
     centre = extent / 2
     scale = rng.uniform(*aug.scale)
     lo, hi = -aug.translate * (extent + 1), aug.translate * (extent + 1)
-    if len(rboxes):
-        corners = rbox_to_polygon(rboxes).reshape(-1, 2)
-        c_min, c_max = corners.min(axis=0), corners.max(axis=0)
+    if len(points):
+        c_min, c_max = points.min(axis=0), points.max(axis=0)
         scale = min(scale, *(extent / np.maximum(c_max - c_min, 1e-9)))
-        # after scaling about the centre, the translation range that keeps every corner on the canvas
+        # after scaling about the centre, the translation range that keeps every point on the canvas
         feasible_lo = -(centre + scale * (c_min - centre))
         feasible_hi = extent - (centre + scale * (c_max - centre))
         lo, hi = np.maximum(lo, feasible_lo), np.minimum(hi, feasible_hi)
@@ -189,8 +188,11 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
             ignore: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Letterbox (and, given ``rng``, augment) one image and its labels ``(N, 6)``: the longer side scaled
     to ``size``, centred on ``canvas`` (width, height; default the ``size`` square), which must hold it.
-    The augmentation keeps every label on the canvas but those ``ignore`` flags (neither targets nor
-    false positives, so they may leave it).
+    The augmentation keeps every label's part inside the image on the canvas, but those ``ignore`` flags
+    (neither targets nor false positives, so they may leave it): a whole label stays whole, and a top the
+    image's border cuts stays cut there, as a camera's frame cuts it when the detector runs. (Keeping the
+    whole of such a label on the canvas instead shifted the image off the canvas's edge beside every cut
+    top, which the detector never sees.)
 
     Returns the canvas image (height, width, 3), the labels in canvas px, and the similarity A (2x3) that
     maps image px to canvas px (its inverse brings detections back).
@@ -201,7 +203,8 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     labels = np.asarray(labels, dtype=np.float64).reshape(-1, 6)
     if rng is not None:
         kept = labels if ignore is None else labels[~np.asarray(ignore, dtype=bool)]
-        A = augment_matrix(rng, canvas, transform_rbox(kept[:, 1:], A).reshape(-1, 5), aug) @ A
+        in_image = np.clip(rbox_to_polygon(kept[:, 1:]).reshape(-1, 2), 0, (w - 1, h - 1))
+        A = augment_matrix(rng, canvas, in_image @ A[:2, :2].T + A[:2, 2], aug) @ A
     canvas = warp(image, A, canvas)
     if rng is not None:
         canvas = hsv_jitter(canvas, rng, aug)

@@ -492,6 +492,23 @@ def test_augmentation_moves_labels_with_the_image_and_keeps_its_up(canvas):
     assert maps == {(1, 0, 0, 1), (-1, 0, 0, 1)}
 
 
+def test_augmentation_keeps_a_top_the_image_border_cuts_cut_as_the_camera_frame_cuts_it():
+    image = np.full((120, 160, 3), 200, np.uint8)
+    # a top the image's left border cuts (it reaches x = -10) and a whole one
+    labels = np.array([[1, 10.0, 60.0, 40.0, 30.0, 0.0], [0, 100.0, 50.0, 20.0, 16.0, 0.0]])
+    aug = Augmentation(scale=(1.0, 1.25), flips=False)
+    left_off = 0
+    for seed in range(16):
+        _, moved, A = prepare(image, labels, 160, np.random.default_rng(seed), aug, (160, 128))
+        cut, whole = rbox_to_polygon(moved[:, 1:])
+        assert whole.min() >= -0.5 and (whole.max(axis=0) <= [159.5, 127.5]).all(), "a whole top stays whole"
+        seen = np.array([[0.0, 45.0], [30.0, 75.0]]) @ A[:, :2].T + A[:, 2]  # the cut top's part in the image
+        assert seen.min() >= -0.5 and (seen.max(axis=0) <= [159.5, 127.5]).all(), "what the image shows stays"
+        left_off += cut[:, 0].min() < -0.5
+    # keeping the whole cut top on the canvas would shift the image right of the canvas's edge every time
+    assert left_off >= 4, left_off
+
+
 def test_a_mosaic_tiles_four_images_about_one_point_keeps_whole_labels_and_ignores_cut_ones():
     width, height = 96, 64
     ys, xs = np.mgrid[:height, :width]
