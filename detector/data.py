@@ -117,7 +117,9 @@ class Augmentation:
     """Ranges of the random training transforms."""
 
     scale: tuple[float, float] = (0.75, 1.25)
-    translate: float = 0.25  # at most this fraction of the canvas, never pushing a label's part in the image out
+    # at most this fraction of the canvas, and only as far as the image and the canvas stay nested (a crop or
+    # a margin, never an image edge across the canvas), never pushing a label's part in the image out
+    translate: float = 0.25
     flips: bool = True  # left-right only: a mirror keeps the table's up
     hue: float = 0.015  # fraction of the hue circle
     saturation: float = 0.5  # multiplicative: 1 +- this
@@ -146,9 +148,11 @@ def training_canvas(records: list[ImageRecord], size: int) -> tuple[int, int]:
 
 
 def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], points: np.ndarray,
-                   aug: Augmentation) -> np.ndarray:
+                   aug: Augmentation, frame: np.ndarray) -> np.ndarray:
     """A random similarity (3x3) on the canvas (a square's side, or (width, height)) that keeps all of
-    ``points`` (M, 2) (canvas px) inside it."""
+    ``points`` (M, 2) (canvas px) on it, and the image's ``frame`` (2, 2: its top-left and bottom-right pixel
+    edges, canvas px) nested with it on each axis: zoomed in, the image still fills the canvas; zoomed out, it
+    lies wholly on it. No image edge crosses the canvas, as a camera's frame never does when the detector runs."""
     width, height = canvas_size(canvas)
     extent = np.array([width - 1, height - 1], dtype=np.float64)
     centre = extent / 2
@@ -157,6 +161,11 @@ def augment_matrix(rng: np.random.Generator, canvas: int | tuple[int, int], poin
     if len(points):
         c_min, c_max = points.min(axis=0), points.max(axis=0)
         scale = min(scale, *(extent / np.maximum(c_max - c_min, 1e-9)))
+    # the shifts that put the scaled frame's first, then its last edge on the canvas's: between them they nest
+    first = -0.5 - (centre + scale * (frame[0] - centre))
+    last = extent + 0.5 - (centre + scale * (frame[1] - centre))
+    lo, hi = np.maximum(lo, np.minimum(first, last)), np.minimum(hi, np.maximum(first, last))
+    if len(points):
         # after scaling about the centre, the translation range that keeps every point on the canvas
         feasible_lo = -(centre + scale * (c_min - centre))
         feasible_hi = extent - (centre + scale * (c_max - centre))
@@ -192,7 +201,8 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     (neither targets nor false positives, so they may leave it): a whole label stays whole, and a top the
     image's border cuts stays cut there, as a camera's frame cuts it when the detector runs. (Keeping the
     whole of such a label on the canvas instead shifted the image off the canvas's edge beside every cut
-    top, which the detector never sees.)
+    top, which the detector never sees.) Nor does any shift move an image edge across the canvas: zoomed
+    in, the image fills the canvas; zoomed out, all of it is on the canvas (:func:`augment_matrix`).
 
     Returns the canvas image (height, width, 3), the labels in canvas px, and the similarity A (2x3) that
     maps image px to canvas px (its inverse brings detections back).
@@ -204,7 +214,8 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     if rng is not None:
         kept = labels if ignore is None else labels[~np.asarray(ignore, dtype=bool)]
         in_image = np.clip(rbox_to_polygon(kept[:, 1:]).reshape(-1, 2), 0, (w - 1, h - 1))
-        A = augment_matrix(rng, canvas, in_image @ A[:2, :2].T + A[:2, 2], aug) @ A
+        frame = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]]) @ A[:2, :2].T + A[:2, 2]
+        A = augment_matrix(rng, canvas, in_image @ A[:2, :2].T + A[:2, 2], aug, frame) @ A
     canvas = warp(image, A, canvas)
     if rng is not None:
         canvas = hsv_jitter(canvas, rng, aug)

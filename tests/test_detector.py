@@ -509,6 +509,23 @@ def test_augmentation_keeps_a_top_the_image_border_cuts_cut_as_the_camera_frame_
     assert left_off >= 4, left_off
 
 
+def test_augmentation_keeps_the_image_and_the_canvas_nested_as_a_camera_frame_and_the_detector_input_are():
+    image = np.full((120, 160, 3), 255, np.uint8)
+    labels = np.array([[0, 80.0, 60.0, 20.0, 16.0, 30.0], [1, 40.0, 90.0, 24.0, 14.0, -10.0]])
+    filled = inside = 0
+    for seed in range(32):
+        _, _, A = prepare(image, labels, 160, np.random.default_rng(seed), Augmentation(), (160, 128))
+        frame = np.array([[-0.5, -0.5], [159.5, -0.5], [-0.5, 119.5], [159.5, 119.5]]) @ A[:, :2].T + A[:, 2]
+        lo, hi = frame.min(axis=0), frame.max(axis=0)
+        # letterboxed, the image is 160 x 120 on a 160 x 128 canvas (4 px bands above and below at no zoom)
+        covers = (lo <= -0.5 + 1e-6) & (hi >= [159.5 - 1e-6, 127.5 - 1e-6])
+        within = (lo >= -0.5 - 1e-6) & (hi <= [159.5 + 1e-6, 127.5 + 1e-6])
+        assert np.all(covers | within), (seed, lo, hi)  # on each axis: a crop of the frame, or all of it
+        filled += covers[0]
+        inside += within[0] and not covers[0]
+    assert filled >= 8 and inside >= 8, (filled, inside)  # zooming in and out both happen
+
+
 def test_a_mosaic_tiles_four_images_about_one_point_keeps_whole_labels_and_ignores_cut_ones():
     width, height = 96, 64
     ys, xs = np.mgrid[:height, :width]
