@@ -30,7 +30,8 @@ from detector.model import CLASS_NAMES
 from synthgen.dataset.coco import is_ignored
 from synthgen.errors import UserError
 from synthgen.pictures import PictureError, read_picture
-from synthgen.geometry import affine_flip_lr, affine_similarity, as_homogeneous, rbox_to_polygon, transform_rbox
+from synthgen.geometry import (affine_flip_lr, affine_points, affine_similarity, as_homogeneous, rbox_to_polygon,
+                               transform_rbox)
 
 PAD_VALUE = 114  # grey of the letterbox border and of everything augmentation uncovers
 
@@ -214,8 +215,8 @@ def prepare(image: np.ndarray, labels: np.ndarray, size: int, rng: np.random.Gen
     if rng is not None:
         kept = labels if ignore is None else labels[~np.asarray(ignore, dtype=bool)]
         in_image = np.clip(rbox_to_polygon(kept[:, 1:]).reshape(-1, 2), 0, (w - 1, h - 1))
-        frame = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]]) @ A[:2, :2].T + A[:2, 2]
-        A = augment_matrix(rng, canvas, in_image @ A[:2, :2].T + A[:2, 2], aug, frame) @ A
+        frame = affine_points([[-0.5, -0.5], [w - 0.5, h - 0.5]], A)
+        A = augment_matrix(rng, canvas, affine_points(in_image, A), aug, frame) @ A
     canvas = warp(image, A, canvas)
     if rng is not None:
         canvas = hsv_jitter(canvas, rng, aug)

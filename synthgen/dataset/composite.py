@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from synthgen.geometry import affine_similarity, transform_rbox
+from synthgen.geometry import affine_points, affine_similarity, transform_rbox
 from synthgen.memory import array_bytes
 from synthgen.render.sprites import Sprite, sprite_bytes
 
@@ -262,6 +262,6 @@ def composite(background: np.ndarray, placed: list[tuple[Prepared, tuple[int, in
                 continue
             rbox = transform_rbox(face.rbox, A_img_sprite)
             if -0.5 <= rbox[0] <= width - 0.5 and -0.5 <= rbox[1] <= height - 0.5:
-                polygon = face.polygon_px @ A_img_sprite[:, :2].T + A_img_sprite[:, 2]
+                polygon = affine_points(face.polygon_px, A_img_sprite)
                 labels.append(Label(p.sprite.object, face.name, face.shape, rbox, polygon, float(visibility), p.key))
     return image, labels

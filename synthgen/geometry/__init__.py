@@ -29,6 +29,7 @@ Conventions
 
 from synthgen.geometry.affine import (
     affine_flip_lr,
+    affine_points,
     affine_similarity,
     as_homogeneous,
 )
@@ -80,6 +81,7 @@ def __getattr__(name):
 
 __all__ = [
     "affine_flip_lr",
+    "affine_points",
     "affine_similarity",
     "angle_diff_deg",
     "angle_period",

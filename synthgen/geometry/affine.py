@@ -21,6 +21,12 @@ def as_homogeneous(A):
     raise ValueError(f"expected a 2x3 affine or 3x3 homography, got shape {A.shape}")
 
 
+def affine_points(points, A):
+    """``points`` (..., 2) moved by the affine ``A`` (2x3, or a 3x3 affine)."""
+    A = np.asarray(A, dtype=np.float64)
+    return np.asarray(points, dtype=np.float64) @ A[:2, :2].T + A[:2, 2]
+
+
 def affine_similarity(scale=1.0, angle_deg=0.0, translation=(0.0, 0.0)):
     """``new = scale * R(angle) @ old + translation``; ``angle`` turns +x toward +y (the rbox sense)."""
     c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))

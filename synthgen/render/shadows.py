@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 
 from synthgen.bullet import is_concave
+from synthgen.geometry import affine_points
 from synthgen.render.renderer import Renderer, RenderAsset
 from synthgen.scene import Camera, Lighting, ObjectPose
 
@@ -134,7 +135,7 @@ def _contact_shadow(grid: TableGrid, objects, assets) -> np.ndarray:
         weight = math.exp(-max(0.0, float(pts[:, 2].min())) / AO_HEIGHT_M)
         if weight < 0.05:
             continue
-        hull = cv2.convexHull((pts[:, :2] @ A[:2, :2].T + A[:2, 2]).astype(np.float32))
+        hull = cv2.convexHull(affine_points(pts[:, :2], A).astype(np.float32))
         sigma = max(0.5, AO_REACH * math.sqrt(max(cv2.contourArea(hull), 1.0) / math.pi))
         # Draw and blur the footprint in its own window (3 sigma around it), at 2 fractional bits.
         x, y, w, h = cv2.boundingRect(hull)
